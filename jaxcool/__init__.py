@@ -1,0 +1,36 @@
+"""jaxcool: a differentiable JAX simulator of a hydraulic-actuated engine cooling system.
+
+The pipeline: scenario + parameters + controller -> ``simulate`` -> ``Trajectory`` ->
+``metrics`` -> cost -> tuning / sweeps. SI units throughout.
+"""
+
+from ._integrate import rk4_step as rk4_step
+from ._integrate import rk4_steps as rk4_steps
+from ._metrics import metrics as metrics
+from ._metrics import status as status
+from ._params import MotorParams as MotorParams
+from ._params import PlantParams as PlantParams
+from ._params import ValveParams as ValveParams
+from ._params import bench as bench
+from ._params import get_params as get_params
+from ._params import paper_printed as paper_printed
+from ._params import validate_params as validate_params
+from ._params import with_overrides as with_overrides
+from ._scenario import InitialState as InitialState
+from ._scenario import Profile as Profile
+from ._scenario import Scenario as Scenario
+from ._scenario import get_scenario as get_scenario
+from ._scenario import scenario_from_dict as scenario_from_dict
+from ._simulate import SimConfig as SimConfig
+from ._simulate import Trajectory as Trajectory
+from ._simulate import simulate as simulate
+from .controllers import Command as Command
+from .controllers import Controller as Controller
+from .controllers import Measurement as Measurement
+from .controllers import Reference as Reference
+from .controllers import get_controller as get_controller
+from .plants import Plant as Plant
+from .plants import PlantState as PlantState
+from .plants import get_plant as get_plant
+
+__version__ = "0.1.0"

@@ -1,0 +1,45 @@
+"""Classic fixed-step RK4 on pytrees, and a rolled loop of sub-steps with the input held."""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+
+_tm = jax.tree_util.tree_map
+
+
+def _axpy(a: Any, x: Any, y: Any) -> Any:
+    return _tm(lambda xi, yi: yi + a * xi, x, y)
+
+
+def rk4_step(f: Callable[[Any, Any], Any], t: Any, y: Any, dt: Any) -> Any:
+    """One classic Runge-Kutta step of dy/dt = f(t, y); ``y`` is any pytree."""
+    k1 = f(t, y)
+    k2 = f(t + 0.5 * dt, _axpy(0.5 * dt, k1, y))
+    k3 = f(t + 0.5 * dt, _axpy(0.5 * dt, k2, y))
+    k4 = f(t + dt, _axpy(dt, k3, y))
+    return _tm(lambda yi, a, b, c, d: yi + dt / 6.0 * (a + 2.0 * (b + c) + d), y, k1, k2, k3, k4)
+
+
+def rk4_steps(f: Callable[[Any, Any], Any], t0: Any, y0: Any, dt: Any, n: int) -> Any:
+    """``n`` RK4 steps from ``(t0, y0)`` in a rolled ``lax.scan`` (rolled loops compile and run
+    faster than unrolled ones here). Step j starts at t0 + j*dt, computed from j (no accumulated
+    sum of dt).
+
+    The steps integrate the increment d = y - y0 from 0 and add it to ``y0`` once at the end, so
+    a float32 state is rounded once per call instead of once per step: a sub-step's change of a
+    temperature (~1e-5 K) is near float32's resolution of the state itself, and rounding it every
+    sub-step biases long runs by ~1e-2 K. In float64 the result is the same to rounding.
+    """
+
+    def g(t, d):
+        return f(t, _tm(jnp.add, y0, d))
+
+    def body(d, j):
+        t = t0 + j.astype(dt.dtype) * dt
+        return rk4_step(g, t, d, dt), None
+
+    d, _ = jax.lax.scan(body, _tm(jnp.zeros_like, y0), jnp.arange(n))
+    return _tm(jnp.add, y0, d)

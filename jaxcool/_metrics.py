@@ -1,0 +1,94 @@
+"""Per-run metrics, accumulated at every control sample inside the simulation scan.
+
+The running sums make every metric exact at the control rate whatever the trajectory's
+decimation, and keep memory bounded on long runs. Every metric is a differentiable JAX function
+of the trajectory (``metrics``); the max-type ones are differentiable almost everywhere.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax.numpy as jnp
+
+from ._pytree import pytree_dataclass, replace
+
+
+@pytree_dataclass
+class Accumulator:
+    """Running sums over control samples; ``_s`` sums cover only t >= the settling time."""
+
+    n: Any
+    sum_abs: Any
+    sum_sq: Any
+    peak: Any
+    n_s: Any
+    sum_abs_s: Any
+    sum_sq_s: Any
+    peak_s: Any
+    hyd_energy_s: Any  # hydraulic energy after settling [J]
+    sat: Any  # samples where any actuator limit acted
+    guard: Any  # samples where any controller guard acted
+    limit: Any  # total limit events (valve clips + controller-reported limits)
+
+
+def init_accumulator(dtype: Any) -> Accumulator:
+    z = jnp.zeros((), dtype)
+    return Accumulator(z, z, z, z, z, z, z, z, z, z, z, z)
+
+
+def accumulate(acc: Accumulator, err: Any, settled: Any, d_energy: Any, sat: Any, guard: Any,
+               limit: Any) -> Accumulator:  # fmt: skip
+    """Add one control sample: tracking error ``err`` = T_ed - T_e [K] at the sample instant."""
+    a = jnp.abs(err)
+    s = settled.astype(err.dtype)
+    return replace(
+        acc,
+        n=acc.n + 1.0, sum_abs=acc.sum_abs + a, sum_sq=acc.sum_sq + err * err,
+        peak=jnp.maximum(acc.peak, a),
+        n_s=acc.n_s + s, sum_abs_s=acc.sum_abs_s + s * a, sum_sq_s=acc.sum_sq_s + s * err * err,
+        peak_s=jnp.maximum(acc.peak_s, s * a), hyd_energy_s=acc.hyd_energy_s + s * d_energy,
+        sat=acc.sat + sat.astype(err.dtype), guard=acc.guard + (guard > 0).astype(err.dtype),
+        limit=acc.limit + limit,
+    )  # fmt: skip
+
+
+def metrics(traj: Any) -> dict[str, Any]:
+    """The run's metrics as JAX scalars (vmapped trajectories give arrays).
+
+    ``eta_ess_K``: max |T_ed - T_e| after the scenario's settling time; ``mean_abs_error_K``,
+    ``rms_error_K``, ``peak_error_K``: over the whole run (the ``_settled`` variants after the
+    settling time); ``p_sys_W``: Remark 3, the mean of P_Lp Q_Lp + P_Lf Q_Lf over the whole run
+    (``p_sys_settled_W`` after settling); ``energy_J``: its integral; ``saturation_fraction``: the
+    fraction of control samples at which an actuator limit acted.
+    """
+    acc = traj.acc
+    T = traj.duration
+    energy = traj.quad.hyd_p + traj.quad.hyd_f
+    n_s = jnp.maximum(acc.n_s, 1.0)
+    return {
+        "eta_ess_K": acc.peak_s,
+        "mean_abs_error_K": acc.sum_abs / acc.n,
+        "rms_error_K": jnp.sqrt(acc.sum_sq / acc.n),
+        "peak_error_K": acc.peak,
+        "mean_abs_error_settled_K": acc.sum_abs_s / n_s,
+        "rms_error_settled_K": jnp.sqrt(acc.sum_sq_s / n_s),
+        "p_sys_W": energy / T,
+        "p_sys_settled_W": acc.hyd_energy_s / (n_s * traj.control_dt),
+        "p_pump_W": traj.quad.hyd_p / T,
+        "p_fan_W": traj.quad.hyd_f / T,
+        "energy_J": energy,
+        "saturation_fraction": acc.sat / acc.n,
+        "guard_fraction": acc.guard / acc.n,
+    }
+
+
+def status(traj: Any) -> dict[str, Any]:
+    """Per-trajectory health: finite or not, where it stopped being finite, limit counts."""
+    return {
+        "finite": traj.first_nonfinite < 0,
+        "first_nonfinite_sample": traj.first_nonfinite,
+        "guard_samples": traj.acc.guard,
+        "limit_events": traj.acc.limit,
+        "saturated_samples": traj.acc.sat,
+    }

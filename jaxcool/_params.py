@@ -1,0 +1,344 @@
+"""Plant parameters: pytrees in SI units, the bundled parameter sets and their validation.
+
+Every field is a JAX leaf, so a parameter set can be vmapped (Monte Carlo), differentiated and
+changed between calls without recompiling. The paper's printed units (Table 2) are converted
+once, here, in ``paper_printed()``; everything else in the library is SI.
+
+Units: K, W, J/K, rad/s, Pa, m, m^3/rad, N*m, kg*m^2, s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._pytree import pytree_dataclass, replace
+
+
+@pytree_dataclass
+class ValveParams:
+    """A single-solenoid proportional (servo-solenoid) valve, eqs. (3)-(5) of the paper.
+
+    Table 2 gives none of these values; they are chosen for an NG6-class valve (see
+    ``docs/parameters.md``): 3 mm stroke, ~100 Hz mechanical mode, 2 ms coil time constant, and a
+    centering spring stiffer than the steady flow force (2 C_d w cos(theta) dP ~ 1e4 N/m at the
+    fan's 6.4 MPa drop) so that the open-loop spool is stable: with a weaker spring the flow force
+    falling with P_L opens the spool further and the fan circuit enters a limit cycle.
+    """
+
+    R: Any = 4.0  # coil resistance [Ohm]
+    L: Any = 8.0e-3  # coil inductance [H]; L/R = 2 ms
+    N_t: Any = 1000.0  # coil turns [-]
+    a: Any = 1.2e-4  # pole face area [m^2]
+    mu0: Any = 4.0e-7 * math.pi  # vacuum permeability [H/m]
+    l_g: Any = 1.25e-5  # effective length of eq. (3) [m]: 3.0 N/A^2, 108 N at 6 A (eq. 3 has
+    #                     1/l_g, not 1/gap^2, so this lumps the magnetic circuit, not a real gap)
+    m_s: Any = 0.08  # spool + armature mass [kg]
+    k_val: Any = 2.0e4  # centering spring [N/m]: 60 N at full stroke
+    b_val: Any = 56.0  # viscous damping [N*s/m]; zeta ~ 0.7 on the spring alone
+    L_d: Any = 0.01  # damping length of the transient flow force, eq. (4) [m]
+    theta: Any = 69.0 * math.pi / 180.0  # jet angle [rad] (the classic 69 deg)
+    V_max: Any = 24.0  # largest coil voltage the driver applies [V]
+    dP_cal: Any = 2.76e6  # pressure drop at which the static X -> V map was calibrated [Pa]
+
+
+@pytree_dataclass
+class MotorParams:
+    """A hydraulic gear motor driving the coolant pump or the radiator fan, eqs. (6)-(9)."""
+
+    D_m: Any  # motor displacement [m^3/rad]
+    B_m: Any  # viscous friction [N*m*s/rad]
+    T_L0: Any  # constant part of the load torque [N*m]
+    T_L2: Any  # quadratic load coefficient: T_L = T_L0 + T_L2 * omega^2 [N*m*s^2/rad^2]
+    C_im: Any  # internal leakage coefficient [m^3/(s*Pa)]
+    J: Any  # rotor + load inertia [kg*m^2]
+    V_t: Any  # total trapped oil volume [m^3]
+    beta: Any  # effective bulk modulus [Pa]
+    rho: Any  # oil density [kg/m^3]
+    C_d: Any  # valve discharge coefficient [-]
+    w: Any  # valve area gradient [m^2/m = m]
+    x_m: Any  # maximum spool stroke [m]
+    P_S: Any  # supply pressure [Pa]
+    P_L_paper: Any  # load pressure prescribed on the `paper` plant (held constant) [Pa]
+    valve: ValveParams = dataclasses.field(default_factory=ValveParams)
+
+
+@pytree_dataclass
+class PlantParams:
+    """Everything the plant needs, in SI.
+
+    ``M1 = c_pc * rho_c * c_c`` and ``M2 = eps * c_pa * rho_a * c_a`` are kept as the primary
+    thermal constants because the model and the control law only ever use those products.
+    """
+
+    C_e: Any  # engine-side thermal capacity [J/K]
+    C_r: Any  # radiator-side thermal capacity [J/K]
+    M1: Any  # coolant heat-transport constant [W/(K*rad/s)]
+    M2: Any  # air-side constant, includes the radiator effectiveness [W/(K*rad/s)]
+    omega_po: Any  # minimum pump speed (also the controller's nominal pump speed) [rad/s]
+    omega_p_max: Any  # largest pump speed target [rad/s]
+    omega_f_max: Any  # largest fan speed target [rad/s]
+    pump: MotorParams
+    fan: MotorParams
+    T_ref: Any = 320.0  # offset of the temperature states, numerics only (float32 accuracy) [K]
+
+
+# ---------------------------------------------------------------------------------------------
+# Validation: one table with every field's unit and valid range.
+# (lo, hi, lo_open, hi_open): lo < x (open) or lo <= x (closed).
+_POS = (0.0, math.inf, True, True)
+_NONNEG = (0.0, math.inf, False, True)
+_RANGES: dict[str, tuple[str, tuple[float, float, bool, bool]]] = {
+    "C_e": ("J/K", _POS),
+    "C_r": ("J/K", _POS),
+    "M1": ("W/(K*rad/s)", _POS),
+    "M2": ("W/(K*rad/s)", _POS),
+    "omega_po": ("rad/s", _POS),
+    "omega_p_max": ("rad/s", _POS),
+    "omega_f_max": ("rad/s", _POS),
+    "T_ref": ("K", (150.0, 600.0, False, False)),
+    "D_m": ("m^3/rad", _POS),
+    "B_m": ("N*m*s/rad", _NONNEG),
+    "T_L0": ("N*m", _NONNEG),
+    "T_L2": ("N*m*s^2/rad^2", _NONNEG),
+    "C_im": ("m^3/(s*Pa)", _NONNEG),
+    "J": ("kg*m^2", _POS),
+    "V_t": ("m^3", _POS),
+    "beta": ("Pa", _POS),
+    "rho": ("kg/m^3", _POS),
+    "C_d": ("-", (0.0, 1.0, True, False)),
+    "w": ("m", _POS),
+    "x_m": ("m", _POS),
+    "P_S": ("Pa", _POS),
+    "P_L_paper": ("Pa", _NONNEG),
+    "R": ("Ohm", _POS),
+    "L": ("H", _POS),
+    "N_t": ("-", _POS),
+    "a": ("m^2", _POS),
+    "mu0": ("H/m", _POS),
+    "l_g": ("m", _POS),
+    "m_s": ("kg", _POS),
+    "k_val": ("N/m", _POS),
+    "b_val": ("N*s/m", _NONNEG),
+    "L_d": ("m", _NONNEG),
+    "theta": ("rad", (0.0, math.pi / 2, False, True)),
+    "V_max": ("V", _POS),
+    "dP_cal": ("Pa", _POS),
+}
+
+
+def _range_text(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
+    return f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+
+
+def check_value(path: str, value: Any, spec: tuple[float, float, bool, bool], unit: str) -> None:
+    """Raise ``ValueError`` naming ``path`` unless every element of ``value`` is finite and in range."""
+    lo, hi, lo_open, hi_open = spec
+    arr = np.asarray(value, dtype=float)
+    bad = ~np.isfinite(arr)
+    bad |= (arr <= lo) if lo_open else (arr < lo)
+    if math.isfinite(hi):
+        bad |= (arr >= hi) if hi_open else (arr > hi)
+    if bad.any():
+        shown = float(arr[bad].flat[0])
+        raise ValueError(
+            f"parameter '{path}' = {shown:g} {unit} is invalid: it must be finite and in "
+            f"{_range_text(lo, hi, lo_open, hi_open)} {unit}"
+        )
+
+
+def _walk(obj: Any, prefix: str = ""):
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        path = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(value):
+            yield from _walk(value, path + ".")
+        else:
+            yield path, f.name, value
+
+
+def validate_params(params: PlantParams) -> PlantParams:
+    """Check every field (finite, sign, range) and the cross-field constraints.
+
+    Works on concrete values only (call it outside jit). Returns ``params`` unchanged.
+    """
+    for path, name, value in _walk(params):
+        if isinstance(value, jax.core.Tracer):
+            raise TypeError("validate_params needs concrete values; call it outside jit")
+        unit, spec = _RANGES[name]
+        check_value(path, value, spec, unit)
+    po = np.asarray(params.omega_po, dtype=float)
+    pmax = np.asarray(params.omega_p_max, dtype=float)
+    if np.any(po >= pmax):
+        raise ValueError(
+            f"parameter 'omega_po' = {po.flat[0]:g} rad/s must be below "
+            f"'omega_p_max' = {pmax.flat[0]:g} rad/s"
+        )
+    for m in ("pump", "fan"):
+        mp = getattr(params, m)
+        if np.any(np.asarray(mp.P_L_paper) >= np.asarray(mp.P_S)):
+            raise ValueError(
+                f"parameter '{m}.P_L_paper' must be below '{m}.P_S' "
+                f"({float(np.max(mp.P_S)):g} Pa): the valve needs P_S > P_L (assumption A4)"
+            )
+    return params
+
+
+# ---------------------------------------------------------------------------------------------
+# Bundled sets.
+
+
+def bench() -> PlantParams:
+    """The physically consistent SI set (``docs/parameters.md``; paper-audit notes §2.3).
+
+    Printed Table 2 values are kept where their unit reading is plausible; the rest are repaired
+    with the reason given beside each value. At Q_in = 12 kW, Q_o = 0, T_inf = 300 K this gives
+    T_e ~ 322 K, T_e - T_r ~ 2.8 K and ~160 W of motor-port hydraulic power.
+    """
+    c_pc, rho_c = 4180.0, 997.0  # water [J/(kg K)], [kg/m^3] (printed)
+    c_c = 220e-3 / 60.0 / 150.0  # 220 L/min at omega_p,max = 150 rad/s [m^3/rad] (GUESS)
+    c_pa, rho_a = 1010.0, 1.18  # air (printed)
+    c_a = 42.0 / 60.0 / 200.0  # 42 m^3/min at omega_f,max = 200 rad/s [m^3/rad] (GUESS)
+    eps = 0.80  # radiator effectiveness; >= 0.65 is needed to reject 12 kW at 22 K (GUESS)
+    oil = dict(beta=6.89e8, rho=900.0, C_d=0.63, x_m=3.0e-3, C_im=2.5e-13)
+    pump = MotorParams(
+        D_m=6.36e-6 / (2 * math.pi),  # 6.36 cm^3/rev gear motor (printed 1.01 cm^3/rad)
+        B_m=9.5e-3,  # printed 0.95, read as N*cm*s/rad
+        T_L0=0.30,  # printed 30, read as N*cm (nomenclature)
+        T_L2=0.0,
+        J=9.04e-5,  # printed 0.904 kg*cm^2
+        V_t=1.19e-4,  # printed 1.19e5, read as mm^3 (119 cm^3)
+        w=3.62e-3,  # printed 3.62, read as mm^2/mm
+        P_S=3.45e6,  # 500 psi (printed)
+        P_L_paper=6.9e5,  # steady-state load pressure of this set (GUESS for the paper plant)
+        valve=ValveParams(dP_cal=3.45e6 - 6.9e5),
+        **oil,
+    )
+    fan = MotorParams(
+        D_m=11.65e-6 / (2 * math.pi),  # 11.65 cm^3/rev (printed 1.85 cm^3/rad)
+        B_m=1.5e-3,  # revised: printed 5.31 gives > 1 kW of friction; ~36 W at 155 rad/s
+        T_L0=0.60,  # printed 60, read as N*cm
+        T_L2=0.0,
+        J=2.0e-2,  # ~0.4 m fan blade (GUESS; printed 1.13e-4 is a rotor's)
+        V_t=3.68e-5,  # printed 3.68e4, read as mm^3
+        w=3.62e-3,
+        P_S=6.89e6,  # 1000 psi (printed)
+        P_L_paper=4.5e5,  # steady-state load pressure of this set (GUESS)
+        valve=ValveParams(dP_cal=6.89e6 - 4.5e5),
+        **oil,
+    )
+    return PlantParams(
+        C_e=3.30e4,  # printed 0.33 kJ/K x 100 (exponent lost; GUESS)
+        C_r=2.84e4,  # 6.8 L radiator of water
+        M1=c_pc * rho_c * c_c,
+        M2=eps * c_pa * rho_a * c_a,
+        omega_po=35.0,
+        omega_p_max=150.0,
+        omega_f_max=200.0,
+        pump=pump,
+        fan=fan,
+    )
+
+
+def paper_printed() -> PlantParams:
+    """Table 2 converted literally, every value in the unit printed beside it.
+
+    It is physically inconsistent (paper-audit notes §2.2): 2106 L/min of coolant at 35 rad/s,
+    2 ms thermal time constants, 4.5 kW of pump load torque. It exists so users can see that.
+    """
+    cm, cm2, cm3 = 1e-2, 1e-4, 1e-6
+    common = dict(beta=689e6, rho=900.0, C_d=0.63, x_m=3e-3, C_im=2.5e-3 * cm**5, T_L2=0.0)
+    pump = MotorParams(
+        D_m=1.01 * cm3, B_m=0.95 / cm, T_L0=30.0, J=0.904 * cm2, V_t=1.19e5 * cm3,
+        w=3.62 * cm2 / cm, P_S=3.45e6, P_L_paper=6.9e5,
+        valve=ValveParams(dP_cal=3.45e6 - 6.9e5), **common,
+    )  # fmt: skip
+    fan = MotorParams(
+        D_m=1.85 * cm3, B_m=5.31 / cm, T_L0=60.0, J=1.13 * cm2, V_t=3.68e4 * cm3,
+        w=3.62 * cm2 / cm, P_S=6.89e6, P_L_paper=4.5e5,
+        valve=ValveParams(dP_cal=6.89e6 - 4.5e5), **common,
+    )  # fmt: skip
+    return PlantParams(
+        C_e=0.33e3, C_r=0.25e3, M1=4.18e3, M2=0.633e3, omega_po=35.0, omega_p_max=150.0,
+        omega_f_max=200.0, pump=pump, fan=fan,
+    )  # fmt: skip
+
+
+PARAM_SETS = {"bench": bench, "paper-printed": paper_printed}
+
+
+def get_params(name: str) -> PlantParams:
+    """A bundled parameter set by name (``jaxcool list`` shows them)."""
+    try:
+        return PARAM_SETS[name]()
+    except KeyError:
+        raise ValueError(
+            f"unknown parameter set '{name}'; valid: {', '.join(sorted(PARAM_SETS))}"
+        ) from None
+
+
+def field_paths(params: PlantParams) -> list[str]:
+    """All dotted field paths, e.g. ``['C_e', ..., 'pump.D_m', ..., 'fan.valve.R']``."""
+    return [p for p, _, _ in _walk(params)]
+
+
+def with_overrides(params: PlantParams, overrides: dict[str, Any]) -> PlantParams:
+    """Return ``params`` with dotted-path overrides applied, e.g. ``{'pump.J': 1e-4}``.
+
+    Unknown paths raise ``ValueError`` listing the valid ones. Nested dicts (from TOML tables)
+    are flattened first. The result is validated.
+    """
+    flat = flatten_dict(overrides)
+    valid = set(field_paths(params))
+    for path, value in flat.items():
+        if path not in valid:
+            raise ValueError(
+                f"unknown parameter '{path}'; valid parameters: {', '.join(sorted(valid))}"
+            )
+        params = _set_path(params, path.split("."), value)
+    return validate_params(params)
+
+
+def flatten_dict(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{'pump': {'J': 1}}`` -> ``{'pump.J': 1}``."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(flatten_dict(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _set_path(obj: Any, parts: list[str], value: Any) -> Any:
+    if len(parts) == 1:
+        return replace(obj, **{parts[0]: _as_number(parts[0], value)})
+    return replace(obj, **{parts[0]: _set_path(getattr(obj, parts[0]), parts[1:], value)})
+
+
+def _as_number(name: str, value: Any) -> Any:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.ndarray, jnp.ndarray)):
+        raise ValueError(f"parameter '{name}' must be a number, got {value!r}")
+    return float(value) if isinstance(value, (int, float)) else value
+
+
+def to_dict(params: PlantParams) -> dict[str, Any]:
+    """Nested plain-float dict (for TOML/JSON output)."""
+
+    def conv(obj: Any) -> Any:
+        if dataclasses.is_dataclass(obj):
+            return {f.name: conv(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        arr = np.asarray(obj)
+        return float(arr) if arr.ndim == 0 else arr.tolist()
+
+    return conv(params)
+
+
+def cast(tree: Any, dtype: Any) -> Any:
+    """Cast every floating leaf of a pytree to ``dtype`` (float32 or float64)."""
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=dtype), tree)

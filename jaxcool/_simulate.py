@@ -1,0 +1,252 @@
+"""The sampled-data simulator: plant + controller + scenario -> trajectory.
+
+A scan of scans: the outer ``lax.scan`` runs over saved points (every ``save_every`` control
+samples), the middle over control samples (zero-order hold of the command), the inner over RK4
+sub-steps. Everything is jitted once per (plant, controller, config, scenario shape); parameters,
+gains, scenario values and keys are dynamic, so new values never recompile, and any of them can
+be vmapped (Monte Carlo) or differentiated. Each saved block is a ``jax.checkpoint`` boundary, so
+reverse mode stores one carry per saved point and recomputes inside a block: memory grows with
+duration / (save_every * control_dt), not with the number of sub-steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from ._actuator import clip_opening
+from ._integrate import rk4_steps
+from ._metrics import Accumulator, accumulate, init_accumulator
+from ._params import PlantParams
+from ._pytree import pytree_dataclass, static_field
+from ._scenario import Scenario
+from .controllers._base import Command, Controller, Measurement, Reference
+from .plants._base import Disturbance, Flows, Plant, PlantState
+
+#: Sensor noise of the paper: band-limited white noise of power 1e-5 sampled at 5 ms, i.e. a
+#: variance of 1e-5 / 5e-3 = 2e-3 (sigma = 0.0447) in each sensor's unit.
+PAPER_NOISE_SIGMA = math.sqrt(1e-5 / 5e-3)
+#: The measured channels that get noise (T_e, T_r, T_inf [K], omega_p, omega_f [rad/s]); the
+#: pressure transducers are taken as noise-free (the paper does not say which sensors are noisy).
+NOISY_CHANNELS = ("T_e", "T_r", "T_inf", "omega_p", "omega_f")
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Static simulation settings (changing them recompiles).
+
+    ``control_dt``: controller sample period [s]; ``substeps``: RK4 sub-steps per sample (None:
+    the plant's default sub-step); ``save_every``: keep every N-th sample in the trajectory;
+    ``noise``: add sensor noise; ``noise_sigma``: its standard deviation (sensor units);
+    ``checkpoint``: rematerialise each saved block in reverse mode (bounded memory).
+    """
+
+    control_dt: float = 5.0e-3
+    substeps: int | None = None
+    save_every: int = 20
+    noise: bool = True
+    noise_sigma: float = PAPER_NOISE_SIGMA
+    checkpoint: bool = True
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.control_dt) and self.control_dt > 0):
+            raise ValueError(f"control_dt = {self.control_dt!r} s must be finite and > 0")
+        if self.substeps is not None and (not isinstance(self.substeps, int) or self.substeps < 1):
+            raise ValueError(f"substeps = {self.substeps!r} must be an integer >= 1")
+        if not isinstance(self.save_every, int) or self.save_every < 1:
+            raise ValueError(f"save_every = {self.save_every!r} must be an integer >= 1")
+        if not (math.isfinite(self.noise_sigma) and self.noise_sigma >= 0):
+            raise ValueError(f"noise_sigma = {self.noise_sigma!r} must be finite and >= 0")
+
+    def n_substeps(self, plant: Plant) -> int:
+        if self.substeps is not None:
+            return self.substeps
+        return max(1, math.ceil(self.control_dt / plant.default_dt - 1e-9))
+
+
+@pytree_dataclass
+class Trajectory:
+    """A simulated run. Arrays have a leading axis of saved points (after any vmap axes)."""
+
+    t: Any  # saved sample times [s]
+    state: PlantState  # plant state at the saved samples
+    meas: Measurement  # what the controller saw (noisy)
+    command: Command  # valve openings applied (clipped to [0, 1])
+    T_ed: Any  # reference [K]
+    dist: Disturbance  # Q_in, Q_o [W], T_inf [K]
+    info: dict  # controller signals at the saved samples
+    final_state: PlantState
+    quad: Flows  # time integrals of the flows over the run [J]
+    acc: Accumulator  # running metric sums at the control rate
+    first_nonfinite: Any  # first control sample whose step was not finite, -1 if none
+    T_ref: Any  # offset of the temperature states [K]
+    duration: float = static_field(default=0.0)  # simulated time [s]
+    control_dt: float = static_field(default=5e-3)
+    save_dt: float = static_field(default=0.1)
+    settle: float = static_field(default=0.0)
+
+    @property
+    def T_e(self) -> Any:
+        """Engine temperature at the saved samples [K]."""
+        return self.state.dT_e + jnp.expand_dims(self.T_ref, -1)
+
+    @property
+    def T_r(self) -> Any:
+        """Radiator temperature at the saved samples [K]."""
+        return self.state.dT_r + jnp.expand_dims(self.T_ref, -1)
+
+
+def _dtype_of(params: PlantParams) -> Any:
+    return jnp.asarray(params.C_e).dtype
+
+
+def _cast(tree: Any, dtype: Any) -> Any:
+    def c(x: Any) -> Any:
+        x = jnp.asarray(x)
+        return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
+
+    return jax.tree_util.tree_map(c, tree)
+
+
+def _all_finite(tree: Any) -> Any:
+    leaves = jax.tree_util.tree_leaves(tree)
+    return functools.reduce(jnp.logical_and, [jnp.all(jnp.isfinite(x)) for x in leaves])
+
+
+def _noisy(meas: Measurement, key: Any, k: Any, sigma: float, dtype: Any) -> Measurement:
+    z = sigma * jax.random.normal(jax.random.fold_in(key, k), (len(NOISY_CHANNELS),), dtype)
+    return dataclasses.replace(
+        meas, **{name: getattr(meas, name) + z[i] for i, name in enumerate(NOISY_CHANNELS)}
+    )
+
+
+def n_samples(scenario: Scenario, config: SimConfig) -> int:
+    """Number of control samples of a run (time is an integer sample count)."""
+    return int(round(scenario.duration / config.control_dt))
+
+
+@functools.partial(jax.jit, static_argnames=("plant", "controller", "config"))
+def simulate(
+    plant: Plant,
+    controller: Controller,
+    params: PlantParams,
+    gains: Any,
+    scenario: Scenario,
+    key: Any,
+    config: SimConfig = SimConfig(),
+) -> Trajectory:
+    """Simulate the closed loop over ``scenario.duration``.
+
+    **Arguments:**
+    - ``plant``, ``controller``: static model objects (``get_plant``, ``get_controller``).
+    - ``params``: a ``PlantParams`` pytree; its dtype (float32 or float64) sets the run's dtype.
+    - ``gains``: the controller's gain pytree (``controller.default_gains()``).
+    - ``scenario``: disturbances, reference and initial state.
+    - ``key``: PRNG key for the sensor noise; sample k uses ``fold_in(key, k)``.
+    - ``config``: a static ``SimConfig``.
+
+    **Returns:** a ``Trajectory``; ``jaxcool.metrics(traj)`` gives the metrics.
+
+    Example:
+        >>> traj = simulate(get_plant("hydraulic"), get_controller("constant"), bench(),
+        ...                 get_controller("constant").default_gains(), paper_test2(),
+        ...                 jax.random.PRNGKey(0))
+    """
+    dtype = _dtype_of(params)
+    params = _cast(params, dtype)
+    gains = _cast(gains, dtype)
+    scenario = _cast(scenario, dtype)
+    Ts = jnp.asarray(config.control_dt, dtype)
+    m = config.n_substeps(plant)
+    dt = Ts / m
+    n = n_samples(scenario, config)
+    n_blocks, rem = divmod(n, config.save_every)
+    settle = jnp.asarray(scenario.settle, dtype)
+
+    def dist_at(t: Any) -> Disturbance:
+        Q_in, Q_o, T_inf = scenario.disturbances(t)
+        return Disturbance(Q_in=Q_in, Q_o=Q_o, T_inf=T_inf)
+
+    def sample(carry: tuple, k: Any) -> tuple[tuple, tuple]:
+        """One control sample k: measure, control, hold, integrate, account."""
+        state, quad, cstate, acc, bad = carry
+        t_k = k.astype(dtype) * Ts
+        dist = dist_at(t_k)
+        T_ed = scenario.T_ed(t_k)
+        meas = plant.measure(state, params, dist)
+        if config.noise:
+            meas = _noisy(meas, key, k, config.noise_sigma, dtype)
+        cmd, cstate_new, info = controller(t_k, meas, Reference(T_ed=T_ed), cstate, params, gains)
+        X_p, sat_p = clip_opening(cmd.X_p)
+        X_f, sat_f = clip_opening(cmd.X_f)
+        applied = Command(X_p=X_p, X_f=X_f)
+        u = plant.hold(applied, state, params)
+
+        def f(t: Any, y: tuple) -> tuple:
+            return plant.vector_field(t, y[0], u, params, dist_at(t))
+
+        new_state, new_quad = rk4_steps(f, t_k, (state, quad), dt, m)
+        ok = _all_finite((new_state, new_quad))
+        # A non-finite step freezes the run at its last finite state and is reported.
+        new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_state, state)
+        new_quad = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_quad, quad)
+        bad = jnp.where((bad < 0) & ~ok, k.astype(bad.dtype), bad)
+        limit = info.get("limit", jnp.zeros((), dtype))
+        guard = info.get("guard", jnp.zeros((), dtype))
+        d_energy = (new_quad.hyd_p + new_quad.hyd_f) - (quad.hyd_p + quad.hyd_f)
+        T_e = params.T_ref + state.dT_e
+        acc = accumulate(acc, T_ed - T_e, t_k >= settle, d_energy,
+                         sat_p | sat_f | (limit > 0), guard,
+                         limit + sat_p.astype(dtype) + sat_f.astype(dtype))  # fmt: skip
+        record = (t_k, state, meas, applied, T_ed, dist, info)
+        return (new_state, new_quad, cstate_new, acc, bad), record
+
+    def block(carry: tuple, b: Any) -> tuple[tuple, tuple]:
+        """``save_every`` samples; records the first of them."""
+        k0 = b * config.save_every
+        carry, record = sample(carry, k0)
+
+        def rest(c: tuple, k: Any) -> tuple[tuple, None]:
+            return sample(c, k)[0], None
+
+        carry, _ = jax.lax.scan(rest, carry, k0 + jnp.arange(1, config.save_every))
+        return carry, record
+
+    if config.checkpoint:
+        block = jax.checkpoint(block)
+
+    state0 = plant.init_state(params, scenario.init, dtype)
+    z = jnp.zeros((), dtype)
+    carry0 = (state0, Flows(z, z, z, z), controller.init_state(params, gains, dtype),
+              init_accumulator(dtype), jnp.asarray(-1, jnp.int32))  # fmt: skip
+    carry, rec = jax.lax.scan(block, carry0, jnp.arange(n_blocks))
+    if rem:
+
+        def tail(c: tuple, k: Any) -> tuple[tuple, None]:
+            return sample(c, k)[0], None
+
+        carry, _ = jax.lax.scan(tail, carry, n_blocks * config.save_every + jnp.arange(rem))
+    state, quad, _, acc, bad = carry
+    t, st, meas, cmd, T_ed, dist, info = rec
+    return Trajectory(
+        t=t, state=st, meas=meas, command=cmd, T_ed=T_ed, dist=dist, info=info,
+        final_state=state, quad=quad, acc=acc, first_nonfinite=bad, T_ref=params.T_ref,
+        duration=n * config.control_dt, control_dt=config.control_dt,
+        save_dt=config.save_every * config.control_dt, settle=float(scenario.settle),
+    )  # fmt: skip
+
+
+def hydraulic_power(plant: Plant, traj: Trajectory, params: PlantParams) -> Any:
+    """Instantaneous P_Lp Q_Lp + P_Lf Q_Lf [W] at the saved samples of ``traj``."""
+    params = _cast(params, _dtype_of(params))
+
+    def one(state: PlantState, cmd: Command, dist: Disturbance) -> Any:
+        _, flows = plant.vector_field(0.0, state, plant.hold(cmd, state, params), params, dist)
+        return flows.hyd_p + flows.hyd_f
+
+    return jax.vmap(one)(traj.state, traj.command, traj.dist)

@@ -1,0 +1,226 @@
+"""The ``jaxcool`` command line: ``jaxcool simulate``, ``jaxcool list``, ...
+
+Every run writes its results (metrics.json, trajectory.npz, config.toml, PNG plots) to ``--out``
+and prints a short summary. Bad input exits with status 2 and a one-line reason.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+EXIT_BAD_INPUT = 2
+
+
+class InputError(ValueError):
+    """A user error: reported in one line, exit status 2."""
+
+
+def _parse_assignments(items: list[str] | None, what: str) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for item in items or []:
+        if "=" not in item:
+            raise InputError(f"--{what} expects NAME=VALUE, got '{item}'")
+        k, v = item.split("=", 1)
+        try:
+            out[k.strip()] = float(v)
+        except ValueError:
+            raise InputError(f"--{what} {k}: '{v}' is not a number") from None
+    return out
+
+
+def resolve_params(spec: str, overrides: dict[str, float], load: str | None = None) -> Any:
+    """A parameter set name or TOML file (``base = "bench"`` + tables), then ``--set`` values."""
+    from . import _params
+    from .io.files import read_toml
+
+    if spec.endswith(".toml"):
+        data = read_toml(spec)
+        base = data.pop("base", "bench")
+        params = _params.with_overrides(_params.get_params(base), data)
+    else:
+        params = _params.get_params(spec)
+    if load == "quadratic":
+        params = quadratic_loads(params)
+    return _params.with_overrides(params, overrides)
+
+
+def quadratic_loads(params: Any) -> Any:
+    """Replace constant load torques by T_L2 * omega^2 with the same torque at a nominal speed
+    (pump at 42 rad/s, fan at 155 rad/s: the bench set's operating point at 12 kW)."""
+    from ._pytree import replace
+
+    def q(motor: Any, omega_nom: float) -> Any:
+        return replace(motor, T_L0=0.0 * motor.T_L0, T_L2=motor.T_L0 / omega_nom**2)
+
+    return replace(params, pump=q(params.pump, 42.0), fan=q(params.fan, 155.0))
+
+
+def resolve_scenario(spec: str) -> Any:
+    from ._scenario import get_scenario, scenario_from_dict
+    from .io.files import read_toml
+
+    if spec.endswith(".toml"):
+        return scenario_from_dict(read_toml(spec))
+    return get_scenario(spec)
+
+
+def resolve_gains(controller: Any, overrides: dict[str, float]) -> Any:
+    gains = controller.default_gains()
+    if not overrides:
+        return gains
+    names = [f.name for f in dataclasses.fields(gains)]
+    for k, v in overrides.items():
+        if k not in names:
+            raise InputError(
+                f"unknown gain '{k}' for controller '{controller.name}'; valid: {', '.join(names)}"
+            )
+        if not math.isfinite(v):
+            raise InputError(f"gain '{k}' = {v} must be finite")
+    return dataclasses.replace(gains, **overrides)
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    from ._params import PARAM_SETS
+    from ._scenario import SCENARIOS
+    from .controllers import CONTROLLERS
+    from .plants import PLANTS
+
+    print("scenarios:")
+    for name, make in SCENARIOS.items():
+        s = make()
+        print(f"  {name:<14} {s.duration:7.0f} s  {s.description}")
+    print("plants (--plant):")
+    for name, cls in PLANTS.items():
+        doc = (sys.modules[cls.__module__].__doc__ or "").strip().splitlines()[0]
+        print(f"  {name:<18} {doc}")
+    print("parameter sets (--params):")
+    for name, make in PARAM_SETS.items():
+        print(f"  {name:<14} {(make.__doc__ or '').strip().splitlines()[0]}")
+    print("controllers (--controller):")
+    for name, cls in CONTROLLERS.items():
+        print(f"  {name:<19} {(cls.__doc__ or '').strip().splitlines()[0]}")
+    return 0
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from . import _params
+    from ._metrics import metrics, status
+    from ._scenario import scenario_to_dict
+    from ._simulate import SimConfig, hydraulic_power, simulate
+    from .controllers import get_controller
+    from .io.files import dumps_toml, to_python, trajectory_arrays, write_json
+    from .io.plots import plot_run
+    from .plants import get_plant
+
+    plant = get_plant(args.plant)
+    controller = get_controller(args.controller)
+    params = resolve_params(args.params, _parse_assignments(args.set, "set"), args.load)
+    scenario = resolve_scenario(args.scenario)
+    if args.duration is not None:
+        if not (math.isfinite(args.duration) and args.duration > 0):
+            raise InputError(f"--duration {args.duration} must be a positive number of seconds")
+        scenario = dataclasses.replace(scenario, duration=args.duration,
+                                       settle=min(scenario.settle, args.duration / 2))  # fmt: skip
+    if scenario.omega_po is not None and "omega_po" not in (args.set or []):
+        params = dataclasses.replace(params, omega_po=scenario.omega_po)
+    gains = resolve_gains(controller, _parse_assignments(args.gain, "gain"))
+    config = SimConfig(noise=not args.no_noise, save_every=args.save_every,
+                       substeps=args.substeps)  # fmt: skip
+    dtype = jnp.float32 if args.float32 else jnp.float64
+    params_d = _params.cast(params, dtype)
+    key = jax.random.PRNGKey(args.seed)
+
+    t0 = time.perf_counter()
+    traj = jax.block_until_ready(simulate(plant, controller, params_d, gains, scenario, key, config))
+    wall = time.perf_counter() - t0
+    m = metrics(traj)
+    st = status(traj)
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    result = {**to_python(m), "status": to_python(st), "wall_time_s": wall,
+              "plant": plant.name, "controller": controller.name, "scenario": scenario.name,
+              "params": args.params, "seed": args.seed}  # fmt: skip
+    write_json(out / "metrics.json", result)
+    arrays = trajectory_arrays(traj)
+    power = np.asarray(hydraulic_power(plant, traj, params_d))
+    np.savez_compressed(out / "trajectory.npz", hyd_power_W=power, **arrays)
+    config_out = {
+        "plant": plant.name, "controller": controller.name, "seed": args.seed,
+        "dtype": "float32" if args.float32 else "float64",
+        "sim": {k: v for k, v in dataclasses.asdict(config).items() if v is not None},
+        "gains": to_python(dataclasses.asdict(gains)) if dataclasses.is_dataclass(gains) else {},
+        "params": _params.to_dict(params), "scenario": scenario_to_dict(scenario),
+    }  # fmt: skip
+    (out / "config.toml").write_text(dumps_toml(config_out))
+    title = f"{scenario.name} | {plant.name} | {controller.name} | {args.params}"
+    plot_run(arrays, power, out, title)
+
+    ok = "finite" if result["status"]["finite"] else (
+        f"NOT FINITE from sample {result['status']['first_nonfinite_sample']}")
+    print(f"{title}: {scenario.duration:g} s simulated in {wall:.1f} s ({ok})")
+    print(f"  eta_ess = {result['eta_ess_K']:.3f} K  rms = {result['rms_error_K']:.3f} K  "
+          f"peak = {result['peak_error_K']:.3f} K  P_sys = {result['p_sys_W']:.1f} W  "
+          f"saturated {100 * result['saturation_fraction']:.1f} % of samples")  # fmt: skip
+    print(f"  results in {out}/")
+    return 0 if result["status"]["finite"] else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="jaxcool", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("simulate", help="simulate one closed-loop run and write its results")
+    s.add_argument("--scenario", default="paper-test2", help="scenario name or TOML file")
+    s.add_argument("--plant", default="hydraulic",
+                   help="paper | hydraulic (default) | hydraulic+valves")
+    s.add_argument("--params", default="bench", help="bench | paper-printed | TOML file")
+    s.add_argument("--set", action="append", metavar="NAME=VALUE",
+                   help="override a parameter, e.g. --set pump.J=1e-4 (repeatable)")
+    s.add_argument("--load", choices=["constant", "quadratic"], default="constant",
+                   help="load torque model of pump and fan")
+    s.add_argument("--controller", default="backstepping", help="controller name")
+    s.add_argument("--gain", action="append", metavar="NAME=VALUE", help="override a gain")
+    s.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    s.add_argument("--no-noise", action="store_true", help="switch the sensor noise off")
+    s.add_argument("--duration", type=float, help="override the scenario's duration [s]")
+    s.add_argument("--save-every", type=int, default=20, help="keep every N-th control sample")
+    s.add_argument("--substeps", type=int, help="RK4 sub-steps per 5 ms sample")
+    s.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
+    s.add_argument("--out", default="runs/simulate", help="output folder")
+    s.set_defaults(func=cmd_simulate)
+
+    ls = sub.add_parser("list", help="list scenarios, plants, parameter sets and controllers")
+    ls.set_defaults(func=cmd_list)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    # The command line chooses the precision once, at start-up; the library never does.
+    import jax
+
+    jax.config.update("jax_enable_x64", not getattr(args, "float32", False))
+    try:
+        return args.func(args)
+    except ValueError as e:  # validation errors name the field and its valid range
+        print(f"jaxcool {args.command}: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"jaxcool {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

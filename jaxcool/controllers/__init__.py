@@ -1,0 +1,22 @@
+"""Controllers behind one interface (``Controller``)."""
+
+from ._base import Command as Command
+from ._base import Controller as Controller
+from ._base import Measurement as Measurement
+from ._base import Reference as Reference
+from ._constant import ConstantCommand as ConstantCommand
+from ._constant import ConstantGains as ConstantGains
+from ._constant import OpenLoop as OpenLoop
+from ._constant import OpenLoopGains as OpenLoopGains
+
+CONTROLLERS: dict[str, type[Controller]] = {c.name: c for c in (ConstantCommand, OpenLoop)}
+
+
+def get_controller(name: str) -> Controller:
+    """A controller by name (``jaxcool list`` shows them)."""
+    try:
+        return CONTROLLERS[name]()
+    except KeyError:
+        raise ValueError(
+            f"unknown controller '{name}'; valid: {', '.join(CONTROLLERS)}"
+        ) from None

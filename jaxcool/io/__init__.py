@@ -1,0 +1,1 @@
+"""File output and plotting: kept out of the numerical core."""

@@ -1,0 +1,120 @@
+"""Plant physics: energy balance, steady state of the bench set, sub-step convergence."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import jaxcool as jc
+from jaxcool.plants import steady_pressure
+
+from .helpers import run
+
+PLANTS = ["paper", "hydraulic", "hydraulic+valves"]
+
+
+@pytest.mark.parametrize("plant,duration", [("paper", None), ("hydraulic", 400.0)])
+def test_energy_balance_closes(plant, duration):
+    """C_e dT_e + C_r dT_r equals the integrated heat in minus heat out (RK4 keeps linear
+    invariants exactly): the whole paper-fig3 cycle on the paper plant, its first 400 s (the
+    24 kW step included) on the hydraulic plant."""
+    p = jc.bench()
+    tr = run(plant, jc.get_scenario("paper-fig3"), duration=duration, save_every=1000)
+    s0 = jc.get_scenario("paper-fig3").init
+    dU = p.C_e * (float(tr.final_state.dT_e + p.T_ref) - s0.T_e) + p.C_r * (
+        float(tr.final_state.dT_r + p.T_ref) - s0.T_r)
+    net = float(tr.quad.heat_in - tr.quad.heat_out)
+    assert float(tr.quad.heat_in) > 5e6  # a real load cycle went through
+    assert abs(dU - net) <= 1e-9 * float(tr.quad.heat_in), (dU, net)
+
+
+def hand_steady_state(p, Q_in=12e3, T_inf=300.0, X_p=0.113, X_f=0.49):
+    """Solve the bench steady state by hand (numpy, no jaxcool integrator).
+
+    Motor: D_m P = B_m w + T_L and C_d w x sqrt((P_S - P)/rho) = D_m w + C_im P, solved for w by
+    bisection; then T_e - T_r = Q_in / (M1 w_p), T_e - T_inf = Q_in / (M2 w_f).
+    """
+    def speed(m, X):
+        lo, hi = 0.0, 1000.0
+        for _ in range(200):
+            w = 0.5 * (lo + hi)
+            P = (m.B_m * w + m.T_L0) / m.D_m
+            dp = m.P_S - P  # the documented regularised orifice law (plants/_base.orifice_root)
+            q_valve = m.C_d * m.w * X * m.x_m * dp / (dp**2 + 2e5**2) ** 0.25 / np.sqrt(m.rho)
+            lo, hi = (w, hi) if q_valve > m.D_m * w + m.C_im * P else (lo, w)
+        return w
+
+    wp, wf = speed(p.pump, X_p), speed(p.fan, X_f)
+    T_e = T_inf + Q_in / (p.M2 * wf)
+    return T_e, T_e - Q_in / (p.M1 * wp), wp, wf
+
+
+def test_bench_steady_state_matches_hand_calculation():
+    p = jc.bench()
+    T_e, T_r, wp, wf = hand_steady_state(p)
+    # The brief's targets for the bench set at 12 kW: T_e ~ 322 K, a few K drop, 100-200 W.
+    assert 320.0 < T_e < 325.0 and 1.5 < T_e - T_r < 4.0
+    # Start the simulator one kelvin off the hand-computed point, constant 12 kW, T_inf 300 K.
+    scen = dataclasses.replace(
+        jc.get_scenario("paper-test2"),
+        init=jc.InitialState(T_e=T_e + 1.0, T_r=T_r + 1.0, omega_p=wp, omega_f=wf))
+    tr = run("hydraulic", scen, duration=1200.0,
+             gains=jc.controllers.ConstantGains(X_p=0.113, X_f=0.49), save_every=1000)
+    fs = tr.final_state
+    assert abs(float(fs.omega_p) - wp) < 1e-3 and abs(float(fs.omega_f) - wf) < 1e-3
+    # Slowest thermal time constant ~ (C_e + C_r)/(M2 w_f) = 120 s: 1200 s is 10 of them.
+    assert abs(float(fs.dT_e + p.T_ref) - T_e) < 1e-3
+    assert abs(float(fs.dT_r + p.T_ref) - T_r) < 1e-3
+    P_hyd = (p.pump.B_m * wp + p.pump.T_L0) * wp + (p.fan.B_m * wf + p.fan.T_L0) * wf
+    m = jc.metrics(tr)
+    assert 100.0 < float(m["p_sys_settled_W"]) < 200.0
+    assert abs(float(m["p_sys_settled_W"]) - P_hyd) / P_hyd < 2e-3
+
+
+@pytest.mark.parametrize("plant", PLANTS)
+def test_finer_substep_changes_little_short(plant):
+    """A 4x finer sub-step changes T_e by < 1e-4 K and pressures by < 0.1 %, on paper-fig3's
+    load and ram-air cycle compressed 50x in time (every step of Q_in and Q_o in 50 s, so the
+    transients are harsher than the real run's). The full 2500 s run is the slow test below."""
+    s = jc.get_scenario("paper-fig3")
+    fast = dataclasses.replace(
+        s, Q_in=dataclasses.replace(s.Q_in, times=s.Q_in.times / 50.0),
+        Q_o=dataclasses.replace(s.Q_o, times=s.Q_o.times / 50.0), duration=50.0, settle=0.0)
+    _check_substeps(plant, fast)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("plant", PLANTS)
+def test_finer_substep_changes_little_full_fig3(plant):
+    _check_substeps(plant, jc.get_scenario("paper-fig3"))
+
+
+def _check_substeps(plant, scenario):
+    base = jc.SimConfig().n_substeps(jc.get_plant(plant))
+    a = run(plant, scenario)
+    b = run(plant, scenario, substeps=4 * base)
+    assert int(a.first_nonfinite) == -1
+    assert np.max(np.abs(np.asarray(a.T_e - b.T_e))) < 1e-4
+    for name in ("P_Lp", "P_Lf"):
+        pa, pb = np.asarray(getattr(a.state, name)), np.asarray(getattr(b.state, name))
+        assert np.max(np.abs(pa - pb) / np.abs(pb)) < 1e-3, name
+
+
+def test_initial_pressures_are_steady():
+    p = jc.bench()
+    state = jc.get_plant("hydraulic").init_state(p, jc.get_scenario("paper-test2").init, float)
+    assert abs(float(state.P_Lp) - float(steady_pressure(40.0, p.pump))) < 1e-6
+    # D_m P = B_m w + T_L: the motor torque balance of eq. (8)
+    assert abs(p.fan.D_m * float(state.P_Lf) - (p.fan.B_m * 150.0 + p.fan.T_L0)) < 1e-9
+
+
+def test_valve_static_inverse_realises_opening_at_calibration():
+    """On hydraulic+valves the static X -> V map gives the commanded opening when the valve
+    drop equals its calibration drop, and a different one elsewhere (documented)."""
+    from jaxcool.plants._valves import steady_valve, voltage_for_opening
+
+    p = jc.bench()
+    for X in (0.1, 0.5, 0.9):
+        V = voltage_for_opening(X, p.fan)
+        s = steady_valve(X * p.fan.x_m, p.fan.P_S - p.fan.valve.dP_cal, p.fan)
+        assert abs(float(s.i) * p.fan.valve.R - float(V)) < 1e-9
