@@ -4,12 +4,20 @@ from ._base import Command as Command
 from ._base import Controller as Controller
 from ._base import Measurement as Measurement
 from ._base import Reference as Reference
+from ._backstepping_paper import BacksteppingGains as BacksteppingGains
+from ._backstepping_paper import BacksteppingPaper as BacksteppingPaper
+from ._backstepping_paper import backstepping_paper_law as backstepping_paper_law
 from ._constant import ConstantCommand as ConstantCommand
 from ._constant import ConstantGains as ConstantGains
 from ._constant import OpenLoop as OpenLoop
 from ._constant import OpenLoopGains as OpenLoopGains
+from ._pid import PID as PID
+from ._pid import PWM as PWM
+from ._pid import PIDGains as PIDGains
 
-CONTROLLERS: dict[str, type[Controller]] = {c.name: c for c in (ConstantCommand, OpenLoop)}
+CONTROLLERS: dict[str, type[Controller]] = {
+    c.name: c for c in (BacksteppingPaper, PID, PWM, ConstantCommand, OpenLoop)
+}
 
 
 def get_controller(name: str) -> Controller:
