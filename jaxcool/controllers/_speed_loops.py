@@ -1,25 +1,27 @@
 """Pump and fan speed loops: backstepping through the valve -> load pressure -> speed chain.
 
-The paper's laws (14)/(19) treat the spool opening as if it acted on the speed directly; on the
+The paper's laws (14)/(19) treat the spool opening as if it acted on the speed directly. On the
 valve-controlled motor (7)-(8) it acts only through the load pressure (relative degree 2), and
 the published law stalls the pump (paper-audit notes §0 finding 2; ``docs/backstepping-design.md``
-§5). This module replaces the speed layer by a two-step backstepping design with the load
-pressure as the virtual control. The thermal layer (u_e, u_r, commutation (18)) is unchanged; it
-supplies each loop's target speed and, through ``coupling``, the cross term to cancel.
+§5). This module replaces the speed layer with a two-step backstepping design that uses the load
+pressure as the virtual control. The thermal layer (u_e, u_r, commutation (18)) is unchanged: it
+supplies each loop's speed target and, through ``coupling``, the cross term the loop cancels.
 
-Per motor (SI): ``eta_w = omega_target - omega`` [rad/s], ``eta_P = P_Ld - P_L`` [Pa] and
+Per motor (SI), with ``eta_w = omega_target - omega`` [rad/s] and ``eta_P = P_Ld - P_L`` [Pa]:
 
-    V_m = 1/2 J eta_w^2 + 1/2 mu C_h eta_P^2   [J],   C_h = V_t / (2 beta)   [m^3/Pa],
+    V_m = 1/2 J eta_w^2 + 1/2 mu C_h eta_P^2   [J],   C_h = V_t / (2 beta)   [m^3/Pa].
 
-a kinetic plus a (weighted) hydraulic energy. Along the plant, with the law unsaturated,
+This is the kinetic energy of the speed error plus a weighted hydraulic energy of the pressure
+error. Along the plant, with the law unsaturated,
 
     dV_m/dt = -K_w eta_w^2 - mu K_P eta_P^2 - coupling * eta_w + (disturbance terms)
 
-exactly (``docs/backstepping-design.md`` §3 lists the disturbance terms; the tests check this
-identity by automatic differentiation). The composite Lyapunov function of the whole controller
-is ``V = V_th + theta_p V_p + theta_f V_f`` with weights theta [K], so that every term is in J*K.
+holds exactly (``docs/backstepping-design.md`` §3 lists the disturbance terms; the tests check
+the identity by automatic differentiation). The whole controller's Lyapunov function is
+``V = V_th + theta_p V_p + theta_f V_f``, with weights theta [K] so that every term is in J*K.
 
-Everything here is a pure JAX function (jit / vmap / grad safe); the dtype follows the inputs.
+Everything here is a pure JAX function (safe under jit, vmap and grad); the dtype follows the
+inputs.
 """
 
 from __future__ import annotations
@@ -38,79 +40,102 @@ from .._pytree import pytree_dataclass
 class SpeedLoopSettings:
     """Static design settings of a speed loop (hashable; changing one recompiles).
 
-    ``mu`` weights the hydraulic energy of the pressure error against the kinetic energy of the
-    speed error in V_m; it sets the cross-term cancellation ``D_m eta_w / mu`` in the flow
-    command. mu = 1 keeps the open-loop hydraulic resonance in the loop (lightly damped at 5 ms
-    sampling); mu = 5 is the default (design doc §6). ``dP_min`` guards the orifice root.
+    ``mu`` weights the pressure error's hydraulic energy against the speed error's kinetic
+    energy in V_m, and sets the cross-term cancellation ``(D_m / mu) eta_w`` in the flow
+    command. The choice trades sensitivity for bandwidth (design doc §6):
+    - mu = 1 keeps the open-loop hydraulic resonance in the loop, which is lightly damped at
+      5 ms sampling;
+    - a large mu makes the loop slow and very sensitive to valve-gain errors;
+    - mu = 2 is the default.
+
+    ``dP_min`` guards the orifice root.
     """
 
-    mu: float = 5.0  # weight of the hydraulic-energy term of V_m [-]
+    mu: float = 2.0  # weight of the hydraulic-energy term of V_m [-]
     dP_min: float = 1.0e5  # smallest valve pressure drop P_S - P_L the law uses [Pa]
 
     def __post_init__(self) -> None:
         for name in ("mu", "dP_min"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and value > 0.0):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
                 raise ValueError(f"SpeedLoopSettings.{name} must be a positive number, got {value!r}")
 
 
-# Design rates (1/s) behind the default gains; see docs/backstepping-design.md §6.
-_RATES = dict(a_p=20.0, b_p=100.0, a_f=20.0, b_f=300.0, c_p=10.0, c_f=2.0)
+# Design rates [1/s] behind the default gains (docs/backstepping-design.md §6):
+# a = K_w / J (speed damping), b = K_P / C_h (pressure damping), c_w and c_P (integral rates).
+DEFAULT_RATES = dict(
+    a_p=20.0, b_p=200.0, cw_p=1.0, cP_p=1.0, a_f=10.0, b_f=300.0, cw_f=0.5, cP_f=2.0
+)  # fmt: skip
 
 
 @pytree_dataclass
 class SpeedLoopGains:
-    """Gains of both speed loops (pytree: every field can be tuned, vmapped, differentiated).
+    """Gains of both speed loops. As a pytree, every field can be tuned, vmapped and differentiated.
 
-    The defaults are ``SpeedLoopGains.from_rates(bench())`` rounded: speed damping
-    ``K = a J``, pressure damping ``K_P = b V_t / (2 beta)`` and integral gains
-    ``K_I = c * (K + D_m^2 / (mu K_P))`` (integral rate c against the loop's static stiffness).
-    Set ``K_Ip = K_If = 0`` for the stateless law.
+    The defaults are ``SpeedLoopGains.from_rates(bench())``, rounded to 3 digits:
+    - speed damping ``K = a J``;
+    - pressure damping ``K_P = b C_h``;
+    - speed-integral gain ``K_I = c_w (K + D_m^2 / (mu K_P))``, i.e. the rate c_w times the
+      loop's static stiffness;
+    - pressure-integral gain ``K_IP = c_P K_P``.
+
+    Set both integral gains of a motor to 0 (or carry no integrator states) for the stateless
+    law.
     """
 
-    K_p: Any = 1.8e-3  # pump speed-error damping K_w [N*m*s/rad] (a_p = 20 1/s)
-    K_f: Any = 0.40  # fan speed-error damping K_w [N*m*s/rad] (a_f = 20 1/s)
-    K_Pp: Any = 8.6e-12  # pump pressure-error damping K_P [m^3/(s*Pa)] (b_p = 100 1/s)
-    K_Pf: Any = 8.0e-12  # fan pressure-error damping K_P [m^3/(s*Pa)] (b_f = 300 1/s)
-    K_Ip: Any = 0.26  # pump integral gain kappa [N*m/rad] (c_p = 10 1/s)
-    K_If: Any = 0.97  # fan integral gain kappa [N*m/rad] (c_f = 2 1/s)
+    K_p: Any = 1.81e-3  # pump speed-error damping K_w [N*m*s/rad]       (a = 20 1/s)
+    K_f: Any = 0.200  # fan speed-error damping K_w [N*m*s/rad]          (a = 10 1/s)
+    K_Pp: Any = 1.73e-11  # pump pressure-error damping K_P [m^3/(s*Pa)] (b = 200 1/s)
+    K_Pf: Any = 8.01e-12  # fan pressure-error damping K_P [m^3/(s*Pa)]  (b = 300 1/s)
+    K_Ip: Any = 3.15e-2  # pump speed-integral gain [N*m/rad]            (c_w = 1 1/s)
+    K_If: Any = 0.207  # fan speed-integral gain [N*m/rad]               (c_w = 0.5 1/s)
+    K_IPp: Any = 1.73e-11  # pump pressure-integral gain [m^3/(s^2*Pa)]  (c_P = 1 1/s)
+    K_IPf: Any = 1.60e-11  # fan pressure-integral gain [m^3/(s^2*Pa)]   (c_P = 2 1/s)
 
     @classmethod
     def from_rates(
         cls, params: PlantParams, settings: SpeedLoopSettings | None = None, **rates: float
     ) -> SpeedLoopGains:
-        """Gains from design rates [1/s]: a_p, b_p, a_f, b_f (damping), c_p, c_f (integral)."""
+        """Gains from design rates [1/s] (keys of ``DEFAULT_RATES``) for a parameter set."""
         settings = SpeedLoopSettings() if settings is None else settings
-        unknown = set(rates) - set(_RATES)
+        unknown = set(rates) - set(DEFAULT_RATES)
         if unknown:
-            raise ValueError(f"unknown rate(s) {sorted(unknown)}; valid: {sorted(_RATES)}")
-        r = {**_RATES, **rates}
+            raise ValueError(f"unknown rate(s) {sorted(unknown)}; valid: {sorted(DEFAULT_RATES)}")
+        r = {**DEFAULT_RATES, **rates}
         out = {}
         for tag, m in (("p", params.pump), ("f", params.fan)):
             K_w = r[f"a_{tag}"] * m.J
             K_P = r[f"b_{tag}"] * hydraulic_capacitance(m)
-            stiffness = K_w + m.D_m**2 / (settings.mu * K_P)
             out[f"K_{tag}"] = K_w
             out[f"K_P{tag}"] = K_P
-            out[f"K_I{tag}"] = r[f"c_{tag}"] * stiffness
+            out[f"K_I{tag}"] = r[f"cw_{tag}"] * static_stiffness(m, K_w, K_P, settings)
+            out[f"K_IP{tag}"] = r[f"cP_{tag}"] * K_P
         return cls(**out)
 
 
 def hydraulic_capacitance(motor: MotorParams) -> Any:
-    """C_h = V_t / (2 beta) [m^3/Pa]: C_h dP_L/dt is the net flow into the motor, eq. (7)."""
+    """C_h = V_t / (2 beta) [m^3/Pa]: C_h dP_L/dt is the net oil flow into the motor, eq. (7)."""
     return motor.V_t / (2.0 * motor.beta)
 
 
+def static_stiffness(motor: MotorParams, K_w: Any, K_P: Any, settings: SpeedLoopSettings) -> Any:
+    """d(load torque)/d(speed error) of the proportional loop at rest [N*m*s/rad].
+
+    K_w + D_m^2 / (mu K_P): the law's damping plus the hydraulic stiffness of the flow command.
+    """
+    return K_w + motor.D_m**2 / (settings.mu * K_P)
+
+
 def load_torque_model(omega: Any, motor: MotorParams) -> tuple[Any, Any]:
-    """The controller's load model T_L = T_L0 + T_L2 omega^2 [N*m] and dT_L/domega."""
+    """The controller's load model T_L = T_L0 + T_L2 omega^2 [N*m], and dT_L/domega."""
     return motor.T_L0 + motor.T_L2 * omega * omega, 2.0 * motor.T_L2 * omega
 
 
 def valve_root(P_L: Any, motor: MotorParams, dP_min: float) -> tuple[Any, Any]:
-    """Guarded ``sqrt(max(P_S - P_L, dP_min))`` [sqrt(Pa)] and whether the guard acted.
+    """The guarded ``sqrt(max(P_S - P_L, dP_min))`` [sqrt(Pa)], and whether the guard acted.
 
-    Double ``where``: the square root never sees an argument below ``dP_min`` > 0, so its value
-    and its gradient stay finite for P_L >= P_S as well.
+    This is the double-``where`` trick: the square root never sees an argument below
+    ``dP_min`` > 0, so its value and its gradient stay finite for P_L >= P_S as well.
     """
     dP = motor.P_S - jnp.asarray(P_L)
     ok = dP > dP_min
@@ -130,40 +155,44 @@ def motor_speed_law(
     coupling_dot: Any = 0.0,
     flow_offset: Any = 0.0,
 ) -> dict[str, Any]:
-    """Valve opening of one valve-controlled motor from the two-step backstepping law.
+    """The valve opening of one valve-controlled motor, from the two-step backstepping law.
 
-    **Arguments** (SI, scalars or arrays of one shape; measured = noisy samples):
+    **Arguments** (SI; scalars, or arrays of one shape; "measured" means noisy samples):
 
     - ``omega_target`` [rad/s]: the speed target from the thermal layer.
     - ``omega_target_dot`` [rad/s^2]: its model-based time derivative, or 0 to treat it as a
-      bounded disturbance (recommended; design doc §4). Never a difference of samples.
-    - ``omega`` [rad/s], ``P_L`` [Pa]: measured speed and load pressure.
-    - ``motor``: the motor's ``MotorParams``.
-    - ``K_w`` [N*m*s/rad] > 0: speed-error damping (the paper's K_p / K_f role).
+      bounded disturbance (recommended; design doc §4). Never pass a difference of samples.
+    - ``omega`` [rad/s] and ``P_L`` [Pa]: the measured speed and load pressure.
+    - ``motor``: the motor's ``MotorParams`` (the controller's model).
+    - ``K_w`` [N*m*s/rad] > 0: speed-error damping (the role of the paper's K_p and K_f).
     - ``K_P`` [m^3/(s*Pa)] > 0: pressure-error damping.
-    - ``coupling`` [N*m]: the torque ``c`` the loop cancels, i.e. dV_m/dt contains ``-c eta_w``.
-      If the thermal layer's V_th has dV_th/dt = ... + Gamma * eta_w (Gamma in J*K/rad), pass
-      ``c = Gamma / theta`` (theta [K]: this motor's weight in V = V_th + theta V_m); the cross
-      term then cancels exactly. Paper cases I/III: Gamma_p = -(B18 eta_e + B19 eta_r),
-      Gamma_f = -B27 eta_r; c > 0 lowers the speed. Integral action: add ``K_I * xi`` with
-      ``d xi/dt = eta_w`` (see ``integral_coupling``).
+    - ``coupling`` [N*m]: the torque ``c`` the loop cancels; dV_m/dt contains ``-c * eta_w``.
+      Sign: c > 0 lowers the speed.
+      - From the thermal layer: if its V_th has dV_th/dt = ... + Gamma * eta_w (Gamma in
+        J*K/rad), pass ``c = Gamma / theta``, where theta [K] is this motor's weight in
+        V = V_th + theta V_m. The cross term then cancels exactly. In the paper's cases I and
+        III, Gamma_p = -(B18 eta_e + B19 eta_r) and Gamma_f = -B27 eta_r.
+      - Integral action: add ``K_I * xi_w``; see ``integral_action``.
     - ``settings``: ``SpeedLoopSettings`` (mu, dP_min).
-    - ``coupling_dot`` [N*m/s]: the known part of dc/dt (e.g. ``K_I * eta_w``); default 0
-      (then dc/dt is a disturbance).
+    - ``coupling_dot`` [N*m/s]: the known part of dc/dt, e.g. ``K_I * eta_w``. The default 0
+      leaves all of dc/dt as a disturbance.
+    - ``flow_offset`` [m^3/s]: extra flow command, e.g. the pressure integral ``K_IP * xi_P``.
 
-    **Returns** a dict of arrays: ``X`` (opening clipped to [0, 1]), ``X_unclipped``, ``P_Ld``
-    (virtual control [Pa]), ``P_Ld_dot`` (its computed derivative [Pa/s]), ``eta_w``, ``eta_P``,
-    ``omega_dot`` (model acceleration from the measured P_L, omega [rad/s^2]), ``guard`` (1.0
-    when the dP_min guard acted) and ``limit`` (number of limits that acted: X clipped, P_Ld
-    above P_S - dP_min).
+    **Returns** a dict of arrays:
+    - ``X``: the opening, clipped to [0, 1]; ``X_unclipped``: the opening before clipping;
+    - ``P_Ld``: the virtual control [Pa]; ``P_Ld_dot``: its computed derivative [Pa/s];
+    - ``eta_w``, ``eta_P``: the speed and pressure errors;
+    - ``omega_dot``: the model acceleration from the measured P_L and omega [rad/s^2];
+    - ``guard``: 1.0 when the dP_min guard acted;
+    - ``limit``: the number of limits that acted (X clipped; P_Ld above P_S - dP_min).
 
     The law (design doc §3):
 
         D_m P_Ld = J w_t' + B_m w + T_L(w) + K_w eta_w + c
-        x_m q(P_L) X = C_h P_Ld' + C_im P_L + D_m w + (D_m / mu) eta_w + K_P eta_P
+        x_m q(P_L) X = C_h P_Ld' + C_im P_L + D_m w + (D_m / mu) eta_w + K_P eta_P + flow_offset
 
-    with q = C_d w_v sqrt(max(P_S - P_L, dP_min)/rho) and P_Ld' computed through the motor
-    model (no measured signal is differentiated).
+    Here q = C_d w_v sqrt(max(P_S - P_L, dP_min) / rho), and P_Ld' is computed through the
+    motor model (no measured signal is differentiated).
 
     Example:
         >>> from jaxcool._params import bench
@@ -178,7 +207,7 @@ def motor_speed_law(
     # Step 1: the load pressure that makes J d(eta_w)/dt = -K_w eta_w - c + D_m eta_P.
     P_Ld = (m.J * omega_target_dot + m.B_m * omega + T_L + K_w * eta_w + coupling) / m.D_m
     eta_P = P_Ld - P_L
-    # dP_Ld/dt through the model: omega' from eq. (8) at the measured P_L, omega.
+    # dP_Ld/dt through the model: omega' from eq. (8) at the measured P_L and omega.
     omega_dot = (m.D_m * P_L - m.B_m * omega - T_L) / m.J
     P_Ld_dot = ((m.B_m + dT_L - K_w) * omega_dot + K_w * omega_target_dot + coupling_dot) / m.D_m
     # Step 2: the valve flow that makes C_h d(eta_P)/dt = -K_P eta_P - (D_m/mu) eta_w.
@@ -209,12 +238,30 @@ def motor_speed_law(
     )
 
 
-def integral_coupling(xi: Any, eta_w: Any, K_I: Any) -> tuple[Any, Any, Any]:
-    """Integral action through the coupling input: returns (c, dc/dt, dxi/dt).
+def integral_action(
+    xi_w: Any, xi_P: Any, eta_w: Any, K_I: Any, K_IP: Any
+) -> tuple[Any, Any, Any]:
+    """Integral action through the law's inputs; returns ``(coupling, coupling_dot, flow_offset)``.
 
-    With ``xi`` the controller's integral of the speed error [rad] (``dxi/dt = eta_w``), the
-    term 1/2 K_I xi^2 added to V_m has derivative K_I xi eta_w, which the coupling c = K_I xi
-    cancels; dc/dt = K_I eta_w is known, so pass it as ``coupling_dot``. Any constant model
-    error (load torque, valve gain, leakage) then leaves no steady speed error.
+    The controller carries ``xi_w`` = ∫ eta_w dt [rad] and ``xi_P`` = ∫ eta_P dt [Pa*s]; update
+    them with ``integral_update``. Adding 1/2 K_I xi_w^2 + 1/2 mu K_IP xi_P^2 to V_m leaves the
+    dV/dt identity exact:
+    - the speed integral enters as the torque c = K_I xi_w, whose derivative K_I eta_w is known;
+    - the pressure integral enters as the flow K_IP xi_P.
+
+    Any constant error in the load torque or the valve flow then leaves no steady speed error.
+    Add the thermal layer's coupling to the first output.
     """
-    return K_I * xi, K_I * eta_w, eta_w
+    return K_I * xi_w, K_I * eta_w, K_IP * xi_P
+
+
+def integral_update(xi_w: Any, xi_P: Any, law_out: dict[str, Any], dt: Any) -> tuple[Any, Any]:
+    """Advance the integrator states by one control sample (forward Euler, ``dt`` [s]).
+
+    Conditional integration is the anti-windup: the states hold while a limit acts (X clipped,
+    or P_Ld unreachable), because the law is not realised then.
+    """
+    run = law_out["limit"] == 0
+    xi_w = xi_w + dt * jnp.where(run, law_out["eta_w"], 0.0)
+    xi_P = xi_P + dt * jnp.where(run, law_out["eta_P"], 0.0)
+    return xi_w, xi_P
