@@ -78,7 +78,7 @@ def test_vmap_equals_loop():
     for i in range(B):
         pi = jax.tree_util.tree_map(lambda x: x[i], pb)
         one = jc.simulate(plant, ctrl, pi, g, scen, keys[i], cfg)
-        for a, b in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(batched)):
+        for a, b in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(batched), strict=True):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b)[i], rtol=1e-12, atol=1e-12)
 
 
@@ -87,7 +87,7 @@ def test_jit_equals_disable_jit():
     a = run("hydraulic", scen, noise=True, save_every=2, substeps=4)
     with jax.disable_jit():
         b = run("hydraulic", scen, noise=True, save_every=2, substeps=4)
-    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-10, atol=1e-9)
 
 

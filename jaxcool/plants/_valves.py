@@ -31,7 +31,7 @@ import jax.numpy as jnp
 
 from .._params import MotorParams, PlantParams, ValveParams
 from ..controllers._base import Command
-from ._base import Flows, PlantState, ValveState, orifice_root, steady_pressure, thermal_rhs
+from ._base import Flows, PlantState, ValveState, orifice_root, thermal_rhs
 from ._hydraulic import HydraulicPlant, motor_rhs
 
 
