@@ -58,14 +58,19 @@ class SpeedLoopSettings:
         for name in ("mu", "dP_min"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-                raise ValueError(f"SpeedLoopSettings.{name} must be a positive number, got {value!r}")
+                raise ValueError(
+                    f"SpeedLoopSettings.{name} must be a positive number, got {value!r}"
+                )
 
 
 # Design rates [1/s] behind the default gains (docs/backstepping-design.md §6):
 # a = K_w / J (speed damping), b = K_P / C_h (pressure damping), c_w and c_P (integral rates).
 DEFAULT_RATES = dict(
-    a_p=20.0, b_p=200.0, cw_p=1.0, cP_p=1.0, a_f=10.0, b_f=300.0, cw_f=0.5, cP_f=2.0
+    a_p=20.0, b_p=200.0, cw_p=0.0, cP_p=0.0, a_f=10.0, b_f=300.0, cw_f=0.0, cP_f=0.0
 )  # fmt: skip
+# Recommended integral rates when the controller model may be wrong (design doc §3.5, §8):
+# ``SpeedLoopGains.from_rates(params, **ROBUST_RATES)``.
+ROBUST_RATES = dict(cw_p=1.0, cP_p=0.0, cw_f=0.5, cP_f=2.0)
 
 
 @pytree_dataclass
@@ -75,22 +80,24 @@ class SpeedLoopGains:
     The defaults are ``SpeedLoopGains.from_rates(bench())``, rounded to 3 digits:
     - speed damping ``K = a J``;
     - pressure damping ``K_P = b C_h``;
-    - speed-integral gain ``K_I = c_w (K + D_m^2 / (mu K_P))``, i.e. the rate c_w times the
-      loop's static stiffness;
-    - pressure-integral gain ``K_IP = c_P K_P``.
+    - integral gains 0, i.e. the stateless law.
 
-    Set both integral gains of a motor to 0 (or carry no integrator states) for the stateless
-    law.
+    With integral rates (``ROBUST_RATES``) the gains become:
+    - speed integral ``K_I = c_w (K + D_m^2 / (mu K_P))``, i.e. the rate times the loop's static
+      stiffness;
+    - pressure integral ``K_IP = c_P K_P``.
+
+    Integral action needs two controller states per motor (``integral_action``).
     """
 
     K_p: Any = 1.81e-3  # pump speed-error damping K_w [N*m*s/rad]       (a = 20 1/s)
     K_f: Any = 0.200  # fan speed-error damping K_w [N*m*s/rad]          (a = 10 1/s)
     K_Pp: Any = 1.73e-11  # pump pressure-error damping K_P [m^3/(s*Pa)] (b = 200 1/s)
     K_Pf: Any = 8.01e-12  # fan pressure-error damping K_P [m^3/(s*Pa)]  (b = 300 1/s)
-    K_Ip: Any = 3.15e-2  # pump speed-integral gain [N*m/rad]            (c_w = 1 1/s)
-    K_If: Any = 0.207  # fan speed-integral gain [N*m/rad]               (c_w = 0.5 1/s)
-    K_IPp: Any = 1.73e-11  # pump pressure-integral gain [m^3/(s^2*Pa)]  (c_P = 1 1/s)
-    K_IPf: Any = 1.60e-11  # fan pressure-integral gain [m^3/(s^2*Pa)]   (c_P = 2 1/s)
+    K_Ip: Any = 0.0  # pump speed-integral gain [N*m/rad]   (ROBUST_RATES: 3.15e-2)
+    K_If: Any = 0.0  # fan speed-integral gain [N*m/rad]    (ROBUST_RATES: 0.207)
+    K_IPp: Any = 0.0  # pump pressure-integral gain [m^3/(s^2*Pa)] (ROBUST_RATES: 0)
+    K_IPf: Any = 0.0  # fan pressure-integral gain [m^3/(s^2*Pa)]  (ROBUST_RATES: 1.60e-11)
 
     @classmethod
     def from_rates(
@@ -167,7 +174,8 @@ def motor_speed_law(
     - ``K_w`` [N*m*s/rad] > 0: speed-error damping (the role of the paper's K_p and K_f).
     - ``K_P`` [m^3/(s*Pa)] > 0: pressure-error damping.
     - ``coupling`` [N*m]: the torque ``c`` the loop cancels; dV_m/dt contains ``-c * eta_w``.
-      Sign: c > 0 lowers the speed.
+      Sign: c > 0 raises P_Ld, so the motor runs faster than the target (at rest
+      eta_w = -c / k_s, with k_s from ``static_stiffness``).
       - From the thermal layer: if its V_th has dV_th/dt = ... + Gamma * eta_w (Gamma in
         J*K/rad), pass ``c = Gamma / theta``, where theta [K] is this motor's weight in
         V = V_th + theta V_m. The cross term then cancels exactly. In the paper's cases I and
@@ -238,9 +246,7 @@ def motor_speed_law(
     )
 
 
-def integral_action(
-    xi_w: Any, xi_P: Any, eta_w: Any, K_I: Any, K_IP: Any
-) -> tuple[Any, Any, Any]:
+def integral_action(xi_w: Any, xi_P: Any, eta_w: Any, K_I: Any, K_IP: Any) -> tuple[Any, Any, Any]:
     """Integral action through the law's inputs; returns ``(coupling, coupling_dot, flow_offset)``.
 
     The controller carries ``xi_w`` = ∫ eta_w dt [rad] and ``xi_P`` = ∫ eta_P dt [Pa*s]; update
