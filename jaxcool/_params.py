@@ -340,5 +340,10 @@ def to_dict(params: PlantParams) -> dict[str, Any]:
 
 
 def cast(tree: Any, dtype: Any) -> Any:
-    """Cast every floating leaf of a pytree to ``dtype`` (float32 or float64)."""
-    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=dtype), tree)
+    """Cast every floating leaf of a pytree to ``dtype`` (float32 or float64); others unchanged."""
+
+    def c(x: Any) -> Any:
+        x = jnp.asarray(x)
+        return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
+
+    return jax.tree_util.tree_map(c, tree)

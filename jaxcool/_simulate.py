@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from ._actuator import clip_opening
 from ._integrate import rk4_steps
 from ._metrics import Accumulator, accumulate, init_accumulator
-from ._params import PlantParams
+from ._params import PlantParams, cast
 from ._pytree import pytree_dataclass, static_field
 from ._scenario import Scenario
 from .controllers._base import Command, Controller, Measurement, Reference
@@ -105,14 +105,6 @@ def _dtype_of(params: PlantParams) -> Any:
     return jnp.asarray(params.C_e).dtype
 
 
-def _cast(tree: Any, dtype: Any) -> Any:
-    def c(x: Any) -> Any:
-        x = jnp.asarray(x)
-        return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
-
-    return jax.tree_util.tree_map(c, tree)
-
-
 def _all_finite(tree: Any) -> Any:
     leaves = jax.tree_util.tree_leaves(tree)
     return functools.reduce(jnp.logical_and, [jnp.all(jnp.isfinite(x)) for x in leaves])
@@ -158,9 +150,9 @@ def simulate(
         ...                 jax.random.PRNGKey(0))
     """
     dtype = _dtype_of(params)
-    params = _cast(params, dtype)
-    gains = _cast(gains, dtype)
-    scenario = _cast(scenario, dtype)
+    params = cast(params, dtype)
+    gains = cast(gains, dtype)
+    scenario = cast(scenario, dtype)
     Ts = jnp.asarray(config.control_dt, dtype)
     m = config.n_substeps(plant)
     dt = Ts / m
@@ -243,7 +235,7 @@ def simulate(
 
 def hydraulic_power(plant: Plant, traj: Trajectory, params: PlantParams) -> Any:
     """Instantaneous P_Lp Q_Lp + P_Lf Q_Lf [W] at the saved samples of ``traj``."""
-    params = _cast(params, _dtype_of(params))
+    params = cast(params, _dtype_of(params))
 
     def one(state: PlantState, cmd: Command, dist: Disturbance) -> Any:
         _, flows = plant.vector_field(0.0, state, plant.hold(cmd, state, params), params, dist)

@@ -10,9 +10,12 @@ modes of (7). Linearised, their rate is (2 beta / V_t) dQ/dP_L: about 800 1/s (p
 starting from rest or stalled with its valve open); the regularised orifice root bounds it at
 ~1.9e4 1/s for the fan (``orifice_root``). RK4 is stable for |lambda dt| < 2.78; 0.125 ms keeps
 the worst case at 2.4 and normal operation at 0.2, and the pump's pressure-speed oscillation
-(omega_h = D_m sqrt(2 beta / (V_t J)) = 362 rad/s) at 0.05. A 0.25 ms step is stable in normal
-operation but chatters, silently and boundedly, while the fan spins up from rest (seen: 0.1 K
-error in T_r after 1 s). A 4x finer sub-step changes T_e by < 1e-4 K (tested).
+(omega_h = D_m sqrt(2 beta / (V_t J)) = 362 rad/s) at 0.05. Measured on the fan spinning up
+from rest with its valve fully open (``experiments/numerics_check.py``, against 160 sub-steps):
+after 1 s a 0.25 ms step is 0.023 rad/s off in omega_f and 1.9e-4 K in T_r, 0.5 ms is 0.49
+rad/s off, and 0.125 ms is 1.3e-5 rad/s and 1e-7 K off. (Before the orifice root was
+regularised, a 5 ms step was 0.1 K off in T_r after 1 s, bounded, with no NaN to warn.)
+A 4x finer sub-step changes T_e by < 1e-4 K (tested).
 """
 
 from __future__ import annotations
