@@ -65,6 +65,12 @@ class MotorParams:
     x_m: Any  # maximum spool stroke [m]
     P_S: Any  # supply pressure [Pa]
     P_L_paper: Any  # load pressure prescribed on the `paper` plant (held constant) [Pa]
+    # Anti-cavitation (make-up) check valve from tank to the motor inlet: flow G_cv * max(-P_L, 0)
+    # [m^3/(s*Pa)]. Every fan drive has one: without it a closing valve locks a spinning motor
+    # hydraulically (P_L -> -75 MPa seen). Its conductance is limited, not realistic: the mode
+    # (2 beta / V_t) G_cv must stay inside RK4's limit (7.5e3 1/s for the bench fan), so P_L
+    # floors at about -D_m omega / G_cv (-1.4 MPa for the fan at 150 rad/s), not at ~-0.1 MPa.
+    G_cv: Any = 2.0e-10
     valve: ValveParams = dataclasses.field(default_factory=ValveParams)
 
 
@@ -116,6 +122,7 @@ _RANGES: dict[str, tuple[str, tuple[float, float, bool, bool]]] = {
     "x_m": ("m", _POS),
     "P_S": ("Pa", _POS),
     "P_L_paper": ("Pa", _NONNEG),
+    "G_cv": ("m^3/(s*Pa)", _NONNEG),
     "R": ("Ohm", _POS),
     "L": ("H", _POS),
     "N_t": ("-", _POS),

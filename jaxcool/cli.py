@@ -189,7 +189,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a parameter, e.g. --set pump.J=1e-4 (repeatable)")
     s.add_argument("--load", choices=["constant", "quadratic"], default="constant",
                    help="load torque model of pump and fan")
-    s.add_argument("--controller", default="pid", help="controller name (jaxcool list)")
+    s.add_argument("--controller", default="backstepping", help="controller name (jaxcool list)")
     s.add_argument("--gain", action="append", metavar="NAME=VALUE", help="override a gain")
     s.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
     s.add_argument("--no-noise", action="store_true", help="switch the sensor noise off")

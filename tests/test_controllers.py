@@ -67,3 +67,51 @@ def test_pid_gradient_is_finite():
 
     g = jax.grad(cost)(0.26)
     assert np.isfinite(float(g))
+
+
+@pytest.mark.parametrize("plant", ["hydraulic", "hydraulic+valves"])
+def test_corrected_backstepping_holds_speeds_and_temperature(plant):
+    """The default controller on both physical plants (on hydraulic+valves the valve dynamics
+    are outside its design model): finite, speeds on their targets, temperature near T_ed."""
+    scen = dataclasses.replace(jc.get_scenario("paper-test2"), duration=150.0, settle=75.0)
+    p = dataclasses.replace(jc.bench(), omega_po=40.0)
+    ctrl = jc.get_controller("backstepping")
+    tr = run(plant, scen, params=p, controller="backstepping", gains=ctrl.default_gains(),
+             noise=True, save_every=20)
+    assert bool(jc.status(tr)["finite"])
+    m = jc.metrics(tr)
+    assert float(m["eta_ess_K"]) < 1.6
+    assert 100.0 < float(m["p_sys_W"]) < 250.0
+    half = len(tr.t) // 2
+    wp, wpd = np.asarray(tr.state.omega_p)[half:], np.asarray(tr.info["omega_pd"])[half:]
+    assert np.mean(np.abs(wp - wpd)) < 1.0
+
+
+def test_corrected_backstepping_gradient_matches_finite_differences():
+    scen = dataclasses.replace(jc.get_scenario("paper-test2"), duration=3.0, settle=0.0)
+    plant, ctrl = jc.get_plant("hydraulic"), jc.get_controller("backstepping")
+    p = dataclasses.replace(jc.bench(), omega_po=40.0)
+
+    def cost(K_e):
+        g = dataclasses.replace(ctrl.default_gains(), K_e=K_e)
+        tr = jc.simulate(plant, ctrl, p, g, scen, jax.random.PRNGKey(0),
+                         jc.SimConfig(noise=False, save_every=50))
+        return jc.metrics(tr)["p_sys_W"]
+
+    g = float(jax.grad(cost)(6000.0))
+    h = 1.0
+    fd = (float(cost(6000.0 + h)) - float(cost(6000.0 - h))) / (2 * h)
+    assert np.isfinite(g) and abs(g - fd) <= 1e-4 * abs(fd) + 1e-10
+
+
+def test_check_valve_lets_a_closed_fan_coast():
+    """Closing the fan valve at speed: the make-up check valve holds P_L near -D_m w / G_cv
+    instead of locking the motor hydraulically (tens of MPa)."""
+    scen = dataclasses.replace(jc.get_scenario("paper-test2"), duration=1.0)
+    tr = run("hydraulic", scen, gains=jc.controllers.ConstantGains(X_p=0.113, X_f=0.0),
+             save_every=1)
+    f = jc.bench().fan
+    P = np.asarray(tr.state.P_Lf)
+    assert P.min() > -1.2 * f.D_m * 150.0 / f.G_cv
+    w = np.asarray(tr.state.omega_f)
+    assert 0.0 < w[-1] < w[0]  # decelerating, not stopped dead within a second

@@ -1,5 +1,7 @@
 """Controllers behind one interface (``Controller``)."""
 
+from ._backstepping import Backstepping as Backstepping
+from ._backstepping import CorrectedGains as CorrectedGains
 from ._backstepping_paper import BacksteppingGains as BacksteppingGains
 from ._backstepping_paper import BacksteppingPaper as BacksteppingPaper
 from ._backstepping_paper import backstepping_paper_law as backstepping_paper_law
@@ -16,7 +18,7 @@ from ._pid import PWM as PWM
 from ._pid import PIDGains as PIDGains
 
 CONTROLLERS: dict[str, type[Controller]] = {
-    c.name: c for c in (BacksteppingPaper, PID, PWM, ConstantCommand, OpenLoop)
+    c.name: c for c in (Backstepping, BacksteppingPaper, PID, PWM, ConstantCommand, OpenLoop)
 }
 
 

@@ -30,8 +30,12 @@ from ._base import Flows, Plant, PlantState, load_torque, steady_pressure, therm
 
 
 def motor_rhs(omega: Any, P_L: Any, x: Any, motor: MotorParams) -> tuple[Any, Any, Any]:
-    """Eqs. (7)-(8) for one valve-controlled motor: (d omega/dt, d P_L/dt, P_L * Q_L)."""
-    Q = valve_flow(x, P_L, motor)
+    """Eqs. (7)-(8) for one valve-controlled motor: (d omega/dt, d P_L/dt, P_L * Q_L).
+
+    Q_L is the valve flow plus the make-up check valve's (``MotorParams.G_cv``), which opens
+    when the motor pulls its inlet below tank pressure (P_L < 0).
+    """
+    Q = valve_flow(x, P_L, motor) + motor.G_cv * jnp.maximum(-P_L, 0.0)
     dP = 2.0 * motor.beta / motor.V_t * (Q - motor.C_im * P_L - motor.D_m * omega)
     domega = (motor.D_m * P_L - motor.B_m * omega - load_torque(omega, motor)) / motor.J
     return domega, dP, P_L * Q

@@ -1,0 +1,137 @@
+"""``backstepping`` (the default): the paper's thermal layer on top of speed loops redesigned
+for the valve -> load pressure -> speed chain of the physical plant.
+
+Thermal layer, as published (``_backstepping_paper``): u_e = K_e eta_e, the commutation (18) to
+omega_pd, T_vr, the u_r law of Table 1 and the fan target omega_fd = max(F, 0)/(M2 Delta_inf),
+with the same guards and clips. Speed layer: ``_speed_loops.motor_speed_law`` per motor, a
+two-step backstepping with the load pressure as virtual control, receiving the thermal layer's
+cross terms through ``coupling`` so that the composite Lyapunov function
+V = V_th + theta (V_p + V_f) keeps V_dot = -sum K eta^2 + disturbances
+(``docs/backstepping-design.md`` §3-§4):
+
+    Gamma_p = -M1 Delta (eta_e + (1 - K_e C_r / (M C_e)) eta_r)   (u_e > 0: cases I, III)
+    Gamma_p = -M1 Delta (eta_e + eta_r)                           (u_e <= 0: cases II, IV)
+    Gamma_f = +M2 Delta_inf eta_r,          coupling = Gamma / theta.
+
+The targets' derivatives are left to the speed loops' damping (design doc §5), so nothing is
+differentiated. Speed-loop integral action (design doc §3.5) is on by default with the
+``ROBUST_RATES`` of the design: the controller's motor model is never exact (on
+``hydraulic+valves`` the valve realises a different opening than commanded), and without it a
+20 % valve-gain error leaves the pump 15 rad/s off its target.
+
+Default thermal gains K_e = K_r = 6000 W/K, 4x the printed 1500: with the bench set the printed
+gains leave eta_e = -1.33 K at the 12 kW equilibrium, 6000 W/K leaves -0.09 K (paper-audit
+notes §2.3), and the thermal loop stays far slower than the speed loops (C_e/K_e = 5.5 s).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, ClassVar
+
+import jax.numpy as jnp
+
+from .._params import bench
+from .._pytree import pytree_dataclass
+from ._backstepping_paper import BacksteppingGains, BacksteppingPaper, backstepping_paper_law
+from ._base import Command, Controller
+from ._speed_loops import (
+    ROBUST_RATES,
+    SpeedLoopGains,
+    SpeedLoopSettings,
+    integral_action,
+    integral_update,
+    motor_speed_law,
+)
+
+
+@pytree_dataclass
+class CorrectedGains:
+    """Thermal gains K_e, K_r [W/K]; speed-loop gains (see ``SpeedLoopGains`` for units)."""
+
+    K_e: Any
+    K_r: Any
+    K_p: Any  # pump speed damping [N*m*s/rad] (the role of the paper's K_p)
+    K_f: Any  # fan speed damping [N*m*s/rad] (the role of the paper's K_f)
+    K_Pp: Any  # pump pressure damping [m^3/(s*Pa)]
+    K_Pf: Any  # fan pressure damping [m^3/(s*Pa)]
+    K_Ip: Any  # pump speed integral [N*m/rad]
+    K_If: Any  # fan speed integral [N*m/rad]
+    K_IPp: Any  # pump pressure integral [m^3/(s^2*Pa)]
+    K_IPf: Any  # fan pressure integral [m^3/(s^2*Pa)]
+
+
+@pytree_dataclass
+class CorrectedState:
+    """Speed-loop integrator states: int eta_w dt [rad], int eta_P dt [Pa*s]."""
+
+    xi_wp: Any
+    xi_Pp: Any
+    xi_wf: Any
+    xi_Pf: Any
+
+
+@dataclasses.dataclass(frozen=True)
+class Backstepping(Controller):
+    """Paper's thermal layer + speed loops through the load pressure (physically valid)."""
+
+    name: ClassVar[str] = "backstepping"
+    T_vro: float = 317.0  # [K]
+    delta1: float = 0.5  # floor of T_e - T_r [K]
+    delta2: float = 2.0  # floor of T_e - T_inf [K]
+    theta: float = 2.0e4  # weight of the speed loops in V [K] (design doc §4.2)
+    mu: float = 2.0  # weight of the hydraulic-energy term of V_m [-]
+    dP_min: float = 1.0e5  # floor of P_S - P_L under the valve root [Pa]
+    control_dt: float = 5.0e-3  # sample period the integrators assume [s]
+    integral: bool = True  # speed-loop integral action (ROBUST_RATES)
+
+    def default_gains(self) -> CorrectedGains:
+        rates = ROBUST_RATES if self.integral else {}
+        s = SpeedLoopGains.from_rates(bench(), SpeedLoopSettings(mu=self.mu), **rates)
+        return CorrectedGains(K_e=6000.0, K_r=6000.0,
+                              **{k: float(getattr(s, k)) for k in dataclasses.asdict(s)})  # fmt: skip
+
+    def init_state(self, params: Any, gains: Any, dtype: Any) -> CorrectedState:
+        z = jnp.zeros((), dtype)
+        return CorrectedState(z, z, z, z)
+
+    def __call__(self, t, meas, ref, state, params, gains):
+        th = backstepping_paper_law(
+            meas, ref, params,
+            BacksteppingGains(K_e=gains.K_e, K_r=gains.K_r, K_p=gains.K_p, K_f=gains.K_f),
+            BacksteppingPaper(T_vro=self.T_vro, delta1=self.delta1, delta2=self.delta2),
+        )  # fmt: skip
+        M = params.M1 * params.omega_po
+        M1D = params.M1 * jnp.maximum(meas.T_e - meas.T_r, self.delta1)
+        M2Di = params.M2 * jnp.maximum(meas.T_e - meas.T_inf, self.delta2)
+        hot = th["u_e"] > 0
+        r_coef = jnp.where(hot, 1.0 - gains.K_e * params.C_r / (M * params.C_e), 1.0)
+        gamma_p = -M1D * (th["eta_e"] + r_coef * th["eta_r"])
+        gamma_f = M2Di * th["eta_r"]
+        settings = SpeedLoopSettings(mu=self.mu, dP_min=self.dP_min)
+        outs, new = {}, {}
+        for tag, motor, target, omega, P_L, gamma in (
+            ("p", params.pump, th["omega_pd"], meas.omega_p, meas.P_Lp, gamma_p),
+            ("f", params.fan, th["omega_fd"], meas.omega_f, meas.P_Lf, gamma_f),
+        ):
+            xi_w, xi_P = getattr(state, f"xi_w{tag}"), getattr(state, f"xi_P{tag}")
+            c_I, c_I_dot, Q_I = integral_action(xi_w, xi_P, target - omega,
+                                                getattr(gains, f"K_I{tag}"),
+                                                getattr(gains, f"K_IP{tag}"))  # fmt: skip
+            out = motor_speed_law(target, 0.0, omega, P_L, motor, getattr(gains, f"K_{tag}"),
+                                  getattr(gains, f"K_P{tag}"), gamma / self.theta + c_I,
+                                  settings, coupling_dot=c_I_dot, flow_offset=Q_I)  # fmt: skip
+            new[f"xi_w{tag}"], new[f"xi_P{tag}"] = integral_update(xi_w, xi_P, out,
+                                                                   self.control_dt)
+            outs[tag] = out
+        dt = outs["p"]["X"].dtype
+        guard = (th["guard_delta"].astype(dt) + th["guard_delta_inf"].astype(dt)
+                 + outs["p"]["guard"] + outs["f"]["guard"])  # fmt: skip
+        limit = (th["limit_fan_off"].astype(dt) + th["limit_omega_pd"].astype(dt)
+                 + th["limit_omega_fd"].astype(dt) + outs["p"]["limit"] + outs["f"]["limit"])
+        info = {
+            "guard": guard, "limit": limit, "case": th["case"].astype(dt),
+            "omega_pd": th["omega_pd"], "omega_fd": th["omega_fd"], "T_vr": th["T_vr"],
+            "u_e": th["u_e"], "F": th["F"], "P_Ldp": outs["p"]["P_Ld"], "P_Ldf": outs["f"]["P_Ld"],
+        }  # fmt: skip
+        return Command(X_p=outs["p"]["X"], X_f=outs["f"]["X"]), CorrectedState(**new), info
