@@ -176,6 +176,16 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0 if result["status"]["finite"] else 1
 
 
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from .reproduce import reproduce
+
+    out = Path(args.out)
+    reproduce(args.study, out)
+    print((out / "report.md").read_text())
+    print(f"results in {out}/")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="jaxcool", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -199,6 +209,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
     s.add_argument("--out", default="runs/simulate", help="output folder")
     s.set_defaults(func=cmd_simulate)
+
+    r = sub.add_parser("reproduce", help="reproduce the paper's results (report.md, figures)")
+    r.add_argument("study", help="fig3 | test1 | test2 | table3 | all")
+    r.add_argument("--out", default="experiments/results", help="output folder")
+    r.set_defaults(func=cmd_reproduce)
 
     ls = sub.add_parser("list", help="list scenarios, plants, parameter sets and controllers")
     ls.set_defaults(func=cmd_list)

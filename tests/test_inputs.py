@@ -152,3 +152,8 @@ def test_cli_simulate_writes_results(tmp_path, capsys):
     for png in ("temperatures.png", "actuators.png", "hydraulic_power.png"):
         assert (out / png).stat().st_size > 1000
     assert "eta_ess" in capsys.readouterr().out
+
+
+def test_cli_reproduce_rejects_unknown_study(capsys, tmp_path):
+    assert main(["reproduce", "fig9", "--out", str(tmp_path)]) == 2
+    assert "unknown study 'fig9'" in capsys.readouterr().err
