@@ -124,6 +124,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     plant = get_plant(args.plant)
     controller = get_controller(args.controller)
+    if getattr(controller, "physical_plants_only", False) and plant.name == "paper":
+        raise InputError(
+            f"controller '{controller.name}' is defined for the physical plants (hydraulic, "
+            "hydraulic+valves): on the 'paper' plant the valve input acts on the speed with the "
+            "opposite sign (eq. 14), so its pump and fan loops run away"
+        )
     params = resolve_params(args.params, _parse_assignments(args.set, "set"), args.load)
     scenario = resolve_scenario(args.scenario)
     if args.duration is not None:

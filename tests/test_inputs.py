@@ -124,6 +124,7 @@ def test_cli_bad_arguments_exit_2(capsys, tmp_path):
     assert main(["simulate", "--controller", "nope", "--out", str(tmp_path)]) == 2
     assert main(["simulate", "--scenario", str(tmp_path / "missing.toml")]) == 2
     assert main(["simulate", "--controller", "constant", "--gain", "Q=1"]) == 2
+    assert main(["simulate", "--controller", "pwm", "--plant", "paper"]) == 2
     with pytest.raises(SystemExit) as e:
         main(["simulate", "--seed", "abc"])
     assert e.value.code == 2

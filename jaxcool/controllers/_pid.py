@@ -21,7 +21,7 @@ it up (paper-audit notes §1.8):
 
 These controllers are built for the physical plants (hydraulic, hydraulic+valves). On the
 `paper` plant the spool input acts on the speed with the opposite sign (the fictitious input of
-eq. 14), so their pump loop runs away there; they run, but the result means nothing.
+eq. 14), so their pump and fan loops run away there; `jaxcool simulate` refuses the pairing.
 
 Gradients: the PID is piecewise smooth (clips, anti-windup switch) and differentiable almost
 everywhere. PWM's switching instant depends on the duty, but the opening is a step function of
@@ -100,6 +100,8 @@ class PID(Controller):
     """Table 3 case 2: PID on T_e - T_ed driving the fan valve; pump held at 62.8 rad/s."""
 
     name: ClassVar[str] = "pid"
+    #: The paper plant's spool input acts with the opposite sign (see the module docstring).
+    physical_plants_only: ClassVar[bool] = True
     omega_pump: float = 62.8  # [rad/s]
     bias: float = 0.5  # fan-valve bias X_f0 [-]
     tau_d: float = 2.0  # derivative filter [s]
