@@ -30,18 +30,29 @@ class Accumulator:
     sat: Any  # samples where any actuator limit acted
     guard: Any  # samples where any controller guard acted
     limit: Any  # total limit events (valve clips + controller-reported limits)
+    lse_s: Any  # log sum exp(|err| / tau) after settling (the smooth peak, see ``soft_peak``)
+
+
+#: Start of the running log-sum-exp: a finite stand-in for log(0), so that values and gradients
+#: stay finite before the first settled sample (exp(-1e30) underflows to exactly 0).
+_LSE_FLOOR = -1.0e30
+#: Below this |err| [K] the smooth |err| = sqrt(err^2 + eps^2) of the soft peak is rounded.
+_ABS_EPS = 1.0e-6
 
 
 def init_accumulator(dtype: Any) -> Accumulator:
     z = jnp.zeros((), dtype)
-    return Accumulator(z, z, z, z, z, z, z, z, z, z, z, z)
+    return Accumulator(z, z, z, z, z, z, z, z, z, z, z, z, z + _LSE_FLOOR)
 
 
 def accumulate(acc: Accumulator, err: Any, settled: Any, d_energy: Any, sat: Any, guard: Any,
-               limit: Any) -> Accumulator:  # fmt: skip
-    """Add one control sample: tracking error ``err`` = T_ed - T_e [K] at the sample instant."""
+               limit: Any, tau: float = 0.05) -> Accumulator:  # fmt: skip
+    """Add one control sample: tracking error ``err`` = T_ed - T_e [K] at the sample instant;
+    ``tau`` [K] is the temperature of the soft peak."""
     a = jnp.abs(err)
     s = settled.astype(err.dtype)
+    smooth_abs = jnp.sqrt(err * err + _ABS_EPS**2)
+    lse_s = jnp.where(settled, jnp.logaddexp(acc.lse_s, smooth_abs / tau), acc.lse_s)
     return replace(
         acc,
         n=acc.n + 1.0, sum_abs=acc.sum_abs + a, sum_sq=acc.sum_sq + err * err,
@@ -49,8 +60,18 @@ def accumulate(acc: Accumulator, err: Any, settled: Any, d_energy: Any, sat: Any
         n_s=acc.n_s + s, sum_abs_s=acc.sum_abs_s + s * a, sum_sq_s=acc.sum_sq_s + s * err * err,
         peak_s=jnp.maximum(acc.peak_s, s * a), hyd_energy_s=acc.hyd_energy_s + s * d_energy,
         sat=acc.sat + sat.astype(err.dtype), guard=acc.guard + (guard > 0).astype(err.dtype),
-        limit=acc.limit + limit,
+        limit=acc.limit + limit, lse_s=lse_s,
     )  # fmt: skip
+
+
+def soft_peak(acc: Accumulator, tau: float) -> Any:
+    """A smooth stand-in for ``eta_ess`` [K]: tau * log(mean exp(|err| / tau)) over the settled
+    samples, differentiable everywhere. It lies below the true peak and tends to it as
+    tau -> 0; the gap is about tau * log(1 / fraction of samples near the peak) (with tau =
+    0.05 K and a sinusoidal error, ~0.2 K). Use it for gradients, and report ``eta_ess_K``.
+    """
+    n_s = jnp.maximum(acc.n_s, 1.0)
+    return jnp.where(acc.n_s > 0, tau * (acc.lse_s - jnp.log(n_s)), 0.0)
 
 
 def metrics(traj: Any) -> dict[str, Any]:
@@ -60,7 +81,8 @@ def metrics(traj: Any) -> dict[str, Any]:
     ``rms_error_K``, ``peak_error_K``: over the whole run (the ``_settled`` variants after the
     settling time); ``p_sys_W``: Remark 3, the mean of P_Lp Q_Lp + P_Lf Q_Lf over the whole run
     (``p_sys_settled_W`` after settling); ``energy_J``: its integral; ``saturation_fraction``: the
-    fraction of control samples at which an actuator limit acted.
+    fraction of control samples at which an actuator limit acted; ``soft_peak_K``: the smooth
+    peak of ``soft_peak`` (differentiable, below ``eta_ess_K``).
     """
     acc = traj.acc
     T = traj.duration
@@ -80,6 +102,7 @@ def metrics(traj: Any) -> dict[str, Any]:
         "energy_J": energy,
         "saturation_fraction": acc.sat / acc.n,
         "guard_fraction": acc.guard / acc.n,
+        "soft_peak_K": soft_peak(acc, traj.soft_peak_tau),
     }
 
 

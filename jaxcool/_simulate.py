@@ -43,7 +43,9 @@ class SimConfig:
     ``control_dt``: controller sample period [s]; ``substeps``: RK4 sub-steps per sample (None:
     the plant's default sub-step); ``save_every``: keep every N-th sample in the trajectory;
     ``noise``: add sensor noise; ``noise_sigma``: its standard deviation (sensor units);
-    ``checkpoint``: rematerialise each saved block in reverse mode (bounded memory).
+    ``checkpoint``: rematerialise each saved block in reverse mode (bounded memory);
+    ``soft_peak_tau``: temperature [K] of the smooth peak error (``jaxcool.metrics`` key
+    ``soft_peak_K``, the differentiable stand-in for ``eta_ess_K`` used by tuning costs).
     """
 
     control_dt: float = 5.0e-3
@@ -52,6 +54,7 @@ class SimConfig:
     noise: bool = True
     noise_sigma: float = PAPER_NOISE_SIGMA
     checkpoint: bool = True
+    soft_peak_tau: float = 0.05
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.control_dt) and self.control_dt > 0):
@@ -62,6 +65,8 @@ class SimConfig:
             raise ValueError(f"save_every = {self.save_every!r} must be an integer >= 1")
         if not (math.isfinite(self.noise_sigma) and self.noise_sigma >= 0):
             raise ValueError(f"noise_sigma = {self.noise_sigma!r} must be finite and >= 0")
+        if not (math.isfinite(self.soft_peak_tau) and self.soft_peak_tau > 0):
+            raise ValueError(f"soft_peak_tau = {self.soft_peak_tau!r} K must be finite and > 0")
 
     def n_substeps(self, plant: Plant) -> int:
         if self.substeps is not None:
@@ -89,6 +94,7 @@ class Trajectory:
     control_dt: float = static_field(default=5e-3)
     save_dt: float = static_field(default=0.1)
     settle: float = static_field(default=0.0)
+    soft_peak_tau: float = static_field(default=0.05)
 
     @property
     def T_e(self) -> Any:
@@ -131,6 +137,7 @@ def simulate(
     scenario: Scenario,
     key: Any,
     config: SimConfig = SimConfig(),
+    noise_scale: Any = 1.0,
 ) -> Trajectory:
     """Simulate the closed loop over ``scenario.duration``.
 
@@ -141,6 +148,8 @@ def simulate(
     - ``scenario``: disturbances, reference and initial state.
     - ``key``: PRNG key for the sensor noise; sample k uses ``fold_in(key, k)``.
     - ``config``: a static ``SimConfig``.
+    - ``noise_scale``: a dynamic factor on ``config.noise_sigma`` (a Monte Carlo sample's
+      sensor quality; vmappable, no recompilation).
 
     **Returns:** a ``Trajectory``; ``jaxcool.metrics(traj)`` gives the metrics.
 
@@ -159,6 +168,7 @@ def simulate(
     n = n_samples(scenario, config)
     n_blocks, rem = divmod(n, config.save_every)
     settle = jnp.asarray(scenario.settle, dtype)
+    noise_scale = jnp.asarray(noise_scale, dtype)
 
     def dist_at(t: Any) -> Disturbance:
         Q_in, Q_o, T_inf = scenario.disturbances(t)
@@ -172,7 +182,7 @@ def simulate(
         T_ed = scenario.T_ed(t_k)
         meas = plant.measure(state, params, dist)
         if config.noise:
-            meas = _noisy(meas, key, k, config.noise_sigma, dtype)
+            meas = _noisy(meas, key, k, config.noise_sigma * noise_scale, dtype)
         cmd, cstate_new, info = controller(t_k, meas, Reference(T_ed=T_ed), cstate, params, gains)
         X_p, sat_p = clip_opening(cmd.X_p)
         X_f, sat_f = clip_opening(cmd.X_f)
@@ -194,7 +204,8 @@ def simulate(
         T_e = params.T_ref + state.dT_e
         acc = accumulate(acc, T_ed - T_e, t_k >= settle, d_energy,
                          sat_p | sat_f | (limit > 0), guard,
-                         limit + sat_p.astype(dtype) + sat_f.astype(dtype))  # fmt: skip
+                         limit + sat_p.astype(dtype) + sat_f.astype(dtype),
+                         config.soft_peak_tau)  # fmt: skip
         record = (t_k, state, meas, applied, T_ed, dist, info)
         return (new_state, new_quad, cstate_new, acc, bad), record
 
@@ -230,6 +241,7 @@ def simulate(
         final_state=state, quad=quad, acc=acc, first_nonfinite=bad, T_ref=params.T_ref,
         duration=n * config.control_dt, control_dt=config.control_dt,
         save_dt=config.save_every * config.control_dt, settle=float(scenario.settle),
+        soft_peak_tau=config.soft_peak_tau,
     )  # fmt: skip
 
 
