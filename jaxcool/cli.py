@@ -192,6 +192,93 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    import jax
+    import jax.numpy as jnp
+
+    from . import _params
+    from ._scenario import scenario_from_dict, scenario_to_dict
+    from ._simulate import SimConfig
+    from .controllers import get_controller
+    from .io.files import to_python
+    from .plants import get_plant
+    from .sweep import SUMMARY_METRICS, read_sweep_config, run_sweep, write_sweep
+    from .uncertainty import load_spec, spec_to_dict
+
+    cfg = read_sweep_config(args.config)
+    spec = load_spec(args.uncertainty) if args.uncertainty else cfg["uncertainty"]
+    n = args.n if args.n is not None else cfg["n"]
+    if n is None:
+        raise InputError("give the number of samples with --n N (or n = N in the config)")
+    seed = args.seed if args.seed is not None else cfg["seed"]
+    for flag, v in (("--n", n), ("--chunk", args.chunk), ("--devices", args.devices)):
+        if v is not None and v < 1:
+            raise InputError(f"{flag} {v} must be an integer >= 1")
+    plant = get_plant(cfg["plant"])
+    controller = get_controller(cfg["controller"])
+    if getattr(controller, "physical_plants_only", False) and plant.name == "paper":
+        raise InputError(f"controller '{controller.name}' is defined for the physical plants "
+                         "(hydraulic, hydraulic+valves), not 'paper'")  # fmt: skip
+    params = resolve_params(cfg["params"], {}, cfg["load"])
+    sc = cfg["scenario"]
+    scenario = scenario_from_dict(sc) if isinstance(sc, dict) else resolve_scenario(sc)
+    duration = args.duration if args.duration is not None else cfg["duration"]
+    if duration is not None:
+        if not (math.isfinite(duration) and duration > 0):
+            raise InputError(f"--duration {duration} must be a positive number of seconds")
+        scenario = dataclasses.replace(scenario, duration=float(duration),
+                                       settle=min(scenario.settle, duration / 2))  # fmt: skip
+    if cfg["settle"] is not None:
+        if cfg["settle"] >= scenario.duration:
+            raise InputError(f"sweep config 'settle' = {cfg['settle']} s must be below the "
+                             f"duration {scenario.duration:g} s")  # fmt: skip
+        scenario = dataclasses.replace(scenario, settle=float(cfg["settle"]))
+    if scenario.omega_po is not None:
+        params = dataclasses.replace(params, omega_po=scenario.omega_po)
+    gains = resolve_gains(controller, cfg["gains"])
+    config = SimConfig(noise=cfg["noise"], **cfg["sim"])
+    devices = jax.local_devices()
+    if args.devices is not None:
+        if args.devices > len(devices):
+            raise InputError(f"--devices {args.devices}: only {len(devices)} local device(s) "
+                             "(on CPU, XLA_FLAGS=--xla_force_host_platform_device_count=K "
+                             "makes K)")  # fmt: skip
+        devices = devices[: args.devices]
+    params_d = _params.cast(params, jnp.float64)
+
+    t0 = time.perf_counter()
+    result = run_sweep(plant, controller, params_d, gains, scenario, spec, n,
+                       jax.random.PRNGKey(seed), config, chunk=args.chunk, devices=devices,
+                       progress=not args.no_progress, envelope_points=cfg["envelope_points"],
+                       grad_worst=args.grad_worst)  # fmt: skip
+    wall = time.perf_counter() - t0
+    config_out = {
+        "description": cfg["description"], "plant": plant.name, "controller": controller.name,
+        "params_name": cfg["params"], "load": cfg["load"], "n": n, "seed": seed,
+        "chunk": result.info["chunk"], "devices": len(devices), "noise": config.noise,
+        "sim": {k: v for k, v in dataclasses.asdict(config).items() if v is not None},
+        "gains": to_python(dataclasses.asdict(gains)) if dataclasses.is_dataclass(gains) else {},
+        "params": _params.to_dict(params), "scenario": scenario_to_dict(scenario),
+        "uncertainty": spec_to_dict(spec),
+    }  # fmt: skip
+    out = Path(args.out)
+    summary = write_sweep(result, out, config_out, plots=not args.no_plots)
+
+    info = result.info
+    print(f"sweep {scenario.name} | {plant.name} | {controller.name} | {cfg['params']}: {n} "
+          f"samples ({summary['n_failed']} failed) in {wall:.1f} s (compile "
+          f"{info['compile_s']:.1f} s), {info['devices']} device(s), chunks of {info['chunk']}")  # fmt: skip
+    for name in SUMMARY_METRICS:
+        s = summary[name]
+        print(f"  {name:<20} mean {s['mean']:.4g}  p50 {s['p50']:.4g}  p95 {s['p95']:.4g}  "
+              f"p99 {s['p99']:.4g}  worst {s['worst']:.4g} (sample {s['worst_index']})")  # fmt: skip
+    rho = {k: v for k, v in summary["spearman_eta_ess"].items() if math.isfinite(v)}
+    top = sorted(rho, key=lambda k: -abs(rho[k]))[:4]
+    print("  eta_ess rank correlation: " + ", ".join(f"{k} {rho[k]:+.2f}" for k in top))
+    print(f"  results in {out}/")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="jaxcool", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -220,6 +307,24 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("study", help="fig3 | test1 | test2 | table3 | all")
     r.add_argument("--out", default="experiments/results", help="output folder")
     r.set_defaults(func=cmd_reproduce)
+
+    sw = sub.add_parser("sweep", help="Monte Carlo sweep over parameter and scenario uncertainty")
+    sw.add_argument("--config", help="sweep config TOML (see tuning/sweep-paper-test2.toml); "
+                    "default: hydraulic, backstepping, bench, paper-test2")
+    sw.add_argument("--n", type=int, help="number of samples (default: the config's n)")
+    sw.add_argument("--out", default="runs/sweep", help="output folder")
+    sw.add_argument("--seed", type=int, help="seed of the samples and their noise (default 0)")
+    sw.add_argument("--chunk", type=int, help="samples per batch (default: fit 1 GiB per device)")
+    sw.add_argument("--devices", type=int, metavar="K",
+                    help="shard the samples over the first K local devices (default: all)")
+    sw.add_argument("--uncertainty", metavar="FILE",
+                    help="uncertainty spec TOML (default: the config's, else the bundled one)")
+    sw.add_argument("--duration", type=float, help="override the scenario's duration [s]")
+    sw.add_argument("--grad-worst", type=int, default=0, metavar="K",
+                    help="also the gradient sensitivity of the K worst samples (forward-mode AD)")
+    sw.add_argument("--no-plots", action="store_true", help="write no PNG plots")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sw.set_defaults(func=cmd_sweep)
 
     ls = sub.add_parser("list", help="list scenarios, plants, parameter sets and controllers")
     ls.set_defaults(func=cmd_list)

@@ -1,0 +1,245 @@
+"""The uncertainty spec: validation names the field, sample i is the same in any batch, the
+distributions have their moments, and every sample is a valid parameter set."""
+
+import dataclasses
+import math
+import tomllib
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxcool as jc
+from jaxcool import uncertainty as U
+from jaxcool._simulate import PAPER_NOISE_SIGMA
+from jaxcool.cli import quadratic_loads
+from jaxcool.io.files import dumps_toml
+
+SCEN = jc.get_scenario("paper-test2")
+PARAMS = jc.bench()
+KEY = jax.random.PRNGKey(7)
+
+
+def _spec(params=None, scenario=None, noise=None):
+    d = {"params": params or {}}
+    if scenario:
+        d["scenario"] = scenario
+    if noise:
+        d["noise"] = noise
+    return U.parse_spec(d)
+
+
+def _trunc_std(t):
+    """Standard deviation of a standard normal truncated to [-t, t]."""
+    phi = math.exp(-t * t / 2) / math.sqrt(2 * math.pi)
+    return math.sqrt(1 - 2 * t * phi / math.erf(t / math.sqrt(2)))
+
+
+def test_default_spec_loads_and_round_trips():
+    spec = U.load_spec()
+    for name in ("C_e", "C_r", "M1", "M2", "pump.C_im", "fan.B_m", "pump.beta", "fan.T_L0",
+                 "scenario.T_inf", "scenario.Q_in", "noise.sigma"):  # fmt: skip
+        assert name in spec.names
+    text = dumps_toml({"u": U.spec_to_dict(spec)})
+    assert U.parse_spec(tomllib.loads(text)["u"]) == spec
+    assert U.check_spec(spec, PARAMS, SCEN) is spec
+
+
+@pytest.mark.parametrize(
+    "data, match",
+    [
+        ({"params": {"C_e": {"dist": "gauss", "std": 0.1}}},
+         r"'params.C_e.dist' = 'gauss' is invalid; valid: normal, uniform, lognormal"),
+        ({"params": {"C_e": {"dist": "normal", "std": 0.1, "mode": "rel"}}},
+         r"'params.C_e.mode' = 'rel' is invalid; valid: relative, absolute, offset"),
+        ({"params": {"pump": {"Cim": {"dist": "normal", "std": 0.1}}}},
+         r"unknown parameter 'params.pump.Cim'.*valid: .*pump.C_im"),
+        ({"params": {"C_e": {"dist": "normal", "sigma": 0.1}}},
+         r"unknown key\(s\) \['sigma'\] in uncertainty 'params.C_e' \(normal\); valid: dist, mode, std"),
+        ({"params": {"C_e": {"dist": "normal"}}}, r"'params.C_e' \(normal\) needs 'std'"),
+        ({"params": {"C_e": {"dist": "normal", "std": -0.1}}}, r"'params.C_e.std' = -0.1 must be > 0"),
+        ({"params": {"C_e": {"dist": "uniform", "low": 1.2, "high": 0.8}}},
+         r"'low' = 1.2 must be below 'high' = 0.8"),
+        ({"params": {"C_e": {"dist": "uniform", "low": 0.8}}}, r"needs 'low' and 'high'"),
+        ({"params": {"C_e": {"dist": "normal", "std": "x"}}}, r"'params.C_e.std' must be a number"),
+        ({"params": {"C_e": {"dist": "normal", "std": 0.1, "truncate": 0}}}, r"truncate.*\(0, 10\]"),
+        ({"params": {"C_e": {"dist": "lognormal", "sigma": 0.1, "mode": "offset"}}},
+         r"lognormal needs mode 'relative' or 'absolute'"),
+        ({"scenario": {"T_inf": {"dist": "normal", "std": 0.01}}},
+         r"'scenario.T_inf.mode' = 'relative' would scale kelvin"),
+        ({"scenario": {"T_amb": {"dist": "normal", "std": 0.01}}},
+         r"unknown quantity 'scenario.T_amb' in the uncertainty spec; valid: scenario.Q_in, scenario.Q_o, scenario.T_inf"),
+        ({"noise": {"sigma": {"dist": "normal", "std": 0.01, "mode": "offset"}}},
+         r"'noise.sigma.mode' = 'offset' is invalid"),
+        ({"parameters": {}}, r"unknown uncertainty section\(s\) \['parameters'\]; valid: params"),
+        ({}, r"samples nothing"),
+        ({"params": {"pump.J": {"dist": "normal", "std": 0.1},
+                     "pump": {"J": {"dist": "normal", "std": 0.2}}}},
+         r"uncertainty for \['pump.J'\] is given twice"),
+    ],
+)  # fmt: skip
+def test_spec_errors_name_the_field_and_valid_values(data, match):
+    with pytest.raises(U.SpecError, match=match):
+        U.parse_spec(data)
+
+
+@pytest.mark.parametrize(
+    "data, match",
+    [
+        ({"params": {"C_e": {"dist": "normal", "std": 0.5}}},
+         r"'C_e' reaches \[-16500, 82500\] J/K, outside the valid \(0, inf\) J/K"),
+        ({"params": {"pump.C_d": {"dist": "uniform", "low": 0.5, "high": 1.7}}},
+         r"'pump.C_d' reaches .* outside the valid \(0, 1\] -"),
+        ({"scenario": {"T_inf": {"dist": "uniform", "mode": "absolute", "low": 150, "high": 300}}},
+         r"the T_inf profile would reach \[150, 300\] K, outside the valid \[200, 400\] K"),
+        ({"scenario": {"Q_o": {"dist": "normal", "std": 0.1}}},
+         r"'scenario.Q_o' is relative, but the scenario's Q_o starts at 0 W"),
+        ({"params": {"omega_po": {"dist": "uniform", "mode": "absolute", "low": 30, "high": 160}}},
+         r"omega_po < omega_p_max in every sample"),
+    ],
+)  # fmt: skip
+def test_spec_that_leaves_the_valid_range_is_rejected(data, match):
+    spec = U.parse_spec(data)
+    with pytest.raises(U.SpecError, match=match):
+        U.check_spec(spec, PARAMS, SCEN)
+    with pytest.raises(ValueError, match=match):  # sample checks concrete nominals first
+        U.sample(spec, PARAMS, SCEN, KEY, jnp.arange(2))
+
+
+def test_spec_file_errors_name_the_file(tmp_path):
+    f = tmp_path / "u.toml"
+    f.write_text('[params.C_e]\ndist = "normal"\nstd = 0.1\nmode = "abs"\n')
+    with pytest.raises(U.SpecError, match=r"u.toml: uncertainty 'params.C_e.mode' = 'abs'"):
+        U.load_spec(f)
+    with pytest.raises(ValueError, match="file not found"):
+        U.load_spec(tmp_path / "missing.toml")
+
+
+def test_relative_entry_on_a_zero_nominal_warns():
+    spec = _spec({"pump.T_L0": {"dist": "normal", "std": 0.1}})
+    with pytest.warns(UserWarning, match="'pump.T_L0' is relative but its nominal value is 0"):
+        U.check_spec(spec, quadratic_loads(PARAMS), SCEN)
+
+
+SMALL = _spec(
+    {"C_e": {"dist": "normal", "std": 0.05}, "pump.C_im": {"dist": "lognormal", "sigma": 0.1}},
+    {"T_inf": {"dist": "uniform", "mode": "absolute", "low": 290.0, "high": 315.0},
+     "Q_in": {"dist": "normal", "std": 0.0333}},
+)  # fmt: skip
+
+
+def test_sample_i_does_not_depend_on_batch_chunks_or_other_quantities():
+    full = U.sample(SMALL, PARAMS, SCEN, KEY, jnp.arange(12))
+    f = jax.jit(lambda i: U.sample(SMALL, PARAMS, SCEN, KEY, i))  # one compile: (6,) batches
+    chunks = [f(jnp.arange(a, a + 6)) for a in (0, 6)]
+    pick = [11, 3, 0, 7, 7, 2]
+    picked = f(jnp.array(pick))
+    for name in SMALL.names:
+        whole = np.asarray(full.values[name])
+        np.testing.assert_array_equal(np.concatenate([c.values[name] for c in chunks]), whole)
+        np.testing.assert_array_equal(picked.values[name], whole[pick])
+    np.testing.assert_array_equal(picked.params.C_e, np.asarray(full.params.C_e)[pick])
+    # Another quantity in the spec leaves the others' streams alone.
+    more = _spec({"C_e": {"dist": "normal", "std": 0.05}, "M2": {"dist": "normal", "std": 0.1}})
+    np.testing.assert_array_equal(U.sample(more, PARAMS, SCEN, KEY, jnp.arange(12)).values["C_e"],
+                                  full.values["C_e"])  # fmt: skip
+    # The vectorised draw equals the scalar draw from the quantity's own stream.
+    k = jax.random.fold_in(jax.random.fold_in(KEY, 3), U.tag("scenario.T_inf"))
+    u = jax.random.uniform(k, (), jnp.float32, -1.0, 1.0).astype(jnp.float64)
+    assert full.values["scenario.T_inf"][3] == 302.5 + 12.5 * u
+    # A different key gives different samples.
+    other = U.sample(SMALL, PARAMS, SCEN, jax.random.PRNGKey(8), jnp.arange(12))
+    assert not np.any(np.asarray(other.values["C_e"]) == np.asarray(full.values["C_e"]))
+
+
+def test_distributions_have_their_moments():
+    n = 20000
+    spec = _spec(
+        {"C_e": {"dist": "uniform", "low": 0.8, "high": 1.2},
+         "C_r": {"dist": "normal", "std": 0.1},
+         "M1": {"dist": "lognormal", "sigma": 0.2},
+         "M2": {"dist": "normal", "mode": "absolute", "mean": 3.0, "std": 0.1, "truncate": 2.0},
+         "pump.beta": {"dist": "uniform", "spread": 0.2}},
+        {"T_inf": {"dist": "normal", "mode": "offset", "std": 4.0},
+         "Q_in": {"dist": "lognormal", "mode": "absolute", "median": 1.1e4, "sigma": 0.05}},
+    )  # fmt: skip
+    s = U.sample(spec, PARAMS, SCEN, KEY, jnp.arange(n))
+    v = {k: np.asarray(x) for k, x in s.values.items()}
+    se = 1 / math.sqrt(n)
+
+    def close(x, mean, std):
+        assert abs(x.mean() - mean) < 5 * std * se, (x.mean(), mean)
+        assert abs(x.std() - std) < 5 * std * se * 0.71, (
+            x.std(),
+            std,
+        )  # SE of a std ~ 0.71 sd/sqrt(n)
+
+    close(v["C_e"] / PARAMS.C_e, 1.0, 0.4 / math.sqrt(12))
+    assert 0.8 <= (v["C_e"] / PARAMS.C_e).min() and (v["C_e"] / PARAMS.C_e).max() <= 1.2
+    close(v["C_r"] / PARAMS.C_r, 1.0, 0.1 * _trunc_std(3.0))
+    assert np.abs(v["C_r"] / PARAMS.C_r - 1).max() <= 0.3 + 1e-12
+    close(np.log(v["M1"] / PARAMS.M1), 0.0, 0.2 * _trunc_std(3.0))
+    close(v["M2"], 3.0, 0.1 * _trunc_std(2.0))
+    assert np.abs(v["M2"] - 3.0).max() <= 0.2 + 1e-12
+    close(v["pump.beta"] / PARAMS.pump.beta, 1.0, 0.4 / math.sqrt(12))
+    close(v["scenario.T_inf"] - 300.0, 0.0, 4.0 * _trunc_std(3.0))
+    close(np.log(v["scenario.Q_in"] / 1.1e4), 0.0, 0.05 * _trunc_std(3.0))
+    # Independent streams: no correlation between quantities.
+    assert abs(np.corrcoef(v["C_e"], v["C_r"])[0, 1]) < 5 * se
+
+
+def test_samples_are_valid_and_applied():
+    spec = U.load_spec()
+    s = U.sample(spec, PARAMS, SCEN, KEY, jnp.arange(2000))
+    jc.validate_params(s.params)  # every sample is a valid parameter set
+    np.testing.assert_array_equal(s.values["C_e"], s.params.C_e)
+    np.testing.assert_array_equal(s.values["fan.beta"], s.params.fan.beta)
+    np.testing.assert_array_equal(s.params.pump.J, np.full(2000, PARAMS.pump.J))
+    T_inf = np.asarray(s.scenario.T_inf.values)
+    np.testing.assert_array_equal(T_inf[:, 0], s.values["scenario.T_inf"])
+    np.testing.assert_array_equal(T_inf[:, 0], T_inf[:, 1])
+    assert 290.0 <= T_inf.min() and T_inf.max() <= 315.0
+    Q = np.asarray(s.scenario.Q_in.values)
+    np.testing.assert_allclose(Q[:, 0], s.values["scenario.Q_in"], rtol=1e-15)
+    assert np.abs(Q[:, 0] / 12e3 - 1).max() <= 0.0333 * 3 + 1e-12
+    np.testing.assert_array_equal(s.index, np.arange(2000))
+    ns = np.asarray(s.noise_scale)
+    np.testing.assert_allclose(ns, np.asarray(s.values["noise.sigma"]) / PAPER_NOISE_SIGMA)
+    assert 0.5 - 1e-3 < ns.min() < 0.7 and 1.6 < ns.max() < 2.0 + 1e-3  # factor 0.5 .. 2
+    for e in spec.entries[:12]:  # the parameters: inside the spec's support
+        lo, hi = U.support(e, float(np.asarray(U._get(PARAMS, e.name))))
+        assert lo <= np.asarray(s.values[e.name]).min() <= np.asarray(s.values[e.name]).max() <= hi
+
+
+def test_profile_shapes_move_as_documented():
+    scen = dataclasses.replace(SCEN, Q_in=dataclasses.replace(
+        SCEN.Q_in, values=np.array([10e3, 14e3]), amplitude=1e3))  # fmt: skip
+    spec = _spec(scenario={"Q_in": {"dist": "uniform", "low": 0.9, "high": 1.1},
+                           "T_inf": {"dist": "uniform", "mode": "offset", "spread": 5.0}})  # fmt: skip
+    s = U.sample(spec, PARAMS, scen, KEY, jnp.arange(4))
+    f = np.asarray(s.values["scenario.Q_in"]) / 10e3
+    np.testing.assert_allclose(s.scenario.Q_in.values, np.outer(f, [10e3, 14e3]), rtol=1e-14)
+    np.testing.assert_allclose(s.scenario.Q_in.amplitude, 1e3 * f, rtol=1e-14)
+    np.testing.assert_allclose(s.scenario.T_inf.values[:, 1], s.values["scenario.T_inf"])
+
+
+def test_noise_sigma_is_drawn_as_a_scale():
+    spec = _spec(noise={"sigma": {"dist": "lognormal", "sigma": 0.3}})
+    s = U.sample(spec, PARAMS, SCEN, KEY, jnp.arange(5), noise_sigma=0.02)
+    np.testing.assert_allclose(s.noise_scale, np.asarray(s.values["noise.sigma"]) / 0.02)
+    assert np.all(np.asarray(s.noise_scale) > 0)
+
+
+def test_sample_jits_and_follows_the_dtype():
+    f = jax.jit(lambda p, k, i: U.sample(SMALL, p, SCEN, k, i))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        a = f(jc._params.cast(PARAMS, jnp.float32), KEY, jnp.arange(3))
+    assert a.params.C_e.dtype == jnp.float32 and a.scenario.T_inf.values.dtype == jnp.float32
+    b = U.sample(SMALL, PARAMS, SCEN, KEY, jnp.arange(3))
+    assert b.params.C_e.dtype == jnp.float64
+    # Draws are made in float32 whatever the dtype: a float32 run sees the same samples.
+    for name in SMALL.names:
+        np.testing.assert_allclose(a.values[name], b.values[name], rtol=2e-6)
