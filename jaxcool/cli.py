@@ -182,6 +182,62 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0 if result["status"]["finite"] else 1
 
 
+def _print_tuning(summary: dict[str, Any], out: Path) -> None:
+    print(f"tuned {', '.join(summary['tuned'])} of '{summary['controller']}' on "
+          f"'{summary['plant']}' ({summary['gradient']}-mode gradients, "
+          f"{summary['iterations']} iterations): J {summary['J_initial']:.4g} -> {summary['J']:.4g}")
+    for name, m in summary["metrics"].items():
+        m0 = summary["initial_metrics"][name]
+        print(f"  {name}: |eta_ess| {m0['eta_ess_K']:.3f} -> {m['eta_ess_K']:.3f} K, "
+              f"P_sys {m0['p_sys_W']:.1f} -> {m['p_sys_W']:.1f} W")
+    print("  gains: " + ", ".join(f"{k}={v:.4g}" for k, v in summary["gains"].items()))
+    print(f"  results in {out}/ (best_gains.json, history.csv, cost_history.png)")
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    from .io.tuning_files import run_tune
+    from .tuning import load_config
+
+    cfg = load_config(args.config)
+    if args.iterations is not None:
+        if args.iterations < 1:
+            raise InputError(f"--iterations {args.iterations} must be >= 1")
+        cfg = dataclasses.replace(cfg, iterations=args.iterations)
+    if args.robust:
+        from .tuning._robust import run_robust
+
+        out = Path(args.out)
+        summary = run_robust(cfg, args.robust, out, resume=args.resume,
+                             progress=not args.no_progress)  # fmt: skip
+        _print_tuning(summary, out)
+        return 0
+    out = Path(args.out)
+    try:
+        summary = run_tune(cfg, out, resume=args.resume, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        return 130
+    _print_tuning(summary, out)
+    return 0
+
+
+def cmd_pareto(args: argparse.Namespace) -> int:
+    from .io.pareto_files import run_pareto
+
+    out = Path(args.out)
+    try:
+        rows = run_pareto(args.config, out, resume=args.resume, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        return 130
+    print(f"{'controller':<13} {'point':<14} {'lambda':>6} {'|eta_ess| [K]':>13} {'P_sys [W]':>9}")
+    for r in rows:
+        lam = f"{r['lambda']:g}" if r["lambda"] != "" else ""
+        flag = "  (dominated)" if r.get("dominated") else ""
+        print(f"{r['controller']:<13} {r['kind']:<14} {lam:>6} {r['eta_ess_K']:>13.3f} "
+              f"{r['p_sys_W']:>9.1f}{flag}")  # fmt: skip
+    print(f"  results in {out}/ (front.csv, front.png, one tuning folder per controller)")
+    return 0
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from .reproduce import reproduce
 
@@ -308,6 +364,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="experiments/results", help="output folder")
     r.set_defaults(func=cmd_reproduce)
 
+    t = sub.add_parser("tune", help="tune controller gains by gradient descent (optax)")
+    t.add_argument("--config", required=True, help="tuning config TOML (see tuning/)")
+    t.add_argument("--out", default="runs/tune", help="output folder")
+    t.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint")
+    t.add_argument("--iterations", type=int, help="override run.iterations")
+    t.add_argument("--robust", metavar="RISK.toml",
+                   help="robust tuning over Monte Carlo batches: a TOML with the risk measure "
+                        "and uncertainty spec (see tuning/robust-*.toml)")  # fmt: skip
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
+    t.set_defaults(func=cmd_tune)
+
     sw = sub.add_parser("sweep", help="Monte Carlo sweep over parameter and scenario uncertainty")
     sw.add_argument("--config", help="sweep config TOML (see tuning/sweep-paper-test2.toml); "
                     "default: hydraulic, backstepping, bench, paper-test2")
@@ -325,6 +393,14 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--no-plots", action="store_true", help="write no PNG plots")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)
+
+    pa = sub.add_parser("pareto", help="tracking-power front: tune for a sweep of lambda")
+    pa.add_argument("--config", required=True, help="Pareto config TOML (tuning/pareto-*.toml)")
+    pa.add_argument("--out", default="runs/pareto", help="output folder")
+    pa.add_argument("--resume", action="store_true", help="continue each tuning from its checkpoint")
+    pa.add_argument("--no-progress", action="store_true", help="no progress bar")
+    pa.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
+    pa.set_defaults(func=cmd_pareto)
 
     ls = sub.add_parser("list", help="list scenarios, plants, parameter sets and controllers")
     ls.set_defaults(func=cmd_list)

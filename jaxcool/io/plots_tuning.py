@@ -1,0 +1,102 @@
+"""PNG plots of a tuning run: the cost history and tuned vs initial trajectories."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def plot_cost_history(rows: list[dict[str, Any]], path: Path) -> None:
+    """J per iteration for every run (rejected steps marked)."""
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    runs = sorted({r["run"] for r in rows})
+    for run in runs:
+        rr = [r for r in rows if r["run"] == run]
+        it = np.array([r["iteration"] for r in rr])
+        J = np.array([r["J"] for r in rr])
+        lab = f"run {run} (start {rr[0]['start']}, λ={rr[0]['lambda']:g})"
+        ax[0].plot(it, J, label=lab)
+        bad = [not r["accepted"] for r in rr]
+        if any(bad):
+            ax[0].plot(it[bad], J[bad], "rx")
+        ax[1].plot([r["p_sys_W"] for r in rr], [r["eta_ess_K"] for r in rr], ".-", ms=3)
+    ax[0].set_xlabel("iteration")
+    ax[0].set_ylabel("cost J (evaluated gains, this iteration's noise)")
+    ax[0].set_yscale("log")
+    ax[0].legend(fontsize=7)
+    ax[1].set_xlabel("P_sys [W] (first scenario)")
+    ax[1].set_ylabel("|η_ess| [K] (first scenario)")
+    ax[1].set_title("path of each run", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_tuned_vs_initial(setup: Any, theta_init: Any, theta_tuned: Any, path: Path) -> None:
+    """T_e against T_ed and the hydraulic power on each tuning scenario, initial vs tuned
+    gains (same noise key)."""
+    import jax
+
+    from .._simulate import hydraulic_power, simulate
+    from ..tuning._problem import scenario_params
+
+    n = len(setup.data.scenarios)
+    fig, ax = plt.subplots(2, n, figsize=(6 * n, 6), squeeze=False, sharex="col")
+    key = jax.random.PRNGKey(setup.cfg.seed + 10_000)
+    for i, sc in enumerate(setup.data.scenarios):
+        for lab, th, style in (("initial", theta_init, "--"), ("tuned", theta_tuned, "-")):
+            g = setup.gains(th)
+            p = scenario_params(setup.data.params, sc)
+            tr = simulate(setup.problem.plant, setup.problem.controller, p, g, sc, key,
+                          setup.problem.sim)  # fmt: skip
+            t = np.asarray(tr.t)
+            ax[0, i].plot(t, np.asarray(tr.T_e), style, label=f"$T_e$ {lab}")
+            P = np.asarray(hydraulic_power(setup.problem.plant, tr, p))
+            ax[1, i].plot(t, P, style, lw=0.8, label=lab)
+        ax[0, i].plot(t, np.asarray(tr.T_ed), "k:", lw=1, label="$T_{ed}$")
+        ax[0, i].axvline(float(sc.settle), color="grey", lw=0.5)
+        ax[0, i].set_title(setup.scenario_names[i], fontsize=9)
+        ax[0, i].set_ylabel("temperature [K]")
+        ax[0, i].legend(fontsize=7)
+        ax[1, i].set_ylabel("hydraulic power [W]")
+        ax[1, i].set_xlabel("time [s]")
+        ax[1, i].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_front(rows: list[dict[str, Any]], path: Path, scenario: str) -> None:
+    """|eta_ess| against P_sys: tuned fronts (lambda labelled), untuned defaults, Table 3."""
+    fig, ax = plt.subplots(figsize=(7, 5))
+    colours = {"backstepping": "C0", "pid": "C1", "pwm": "C2"}
+    for c in sorted({r["controller"] for r in rows}):
+        col = colours.get(c, "C3")
+        tuned = sorted((r for r in rows if r["controller"] == c and r["kind"] == "tuned"),
+                       key=lambda r: r["p_sys_W"])  # fmt: skip
+        if tuned:
+            ax.plot([r["p_sys_W"] for r in tuned], [r["eta_ess_K"] for r in tuned], "o-",
+                    color=col, label=f"{c} tuned")  # fmt: skip
+            for r in tuned:
+                ax.annotate(f"λ={r['lambda']:g}", (r["p_sys_W"], r["eta_ess_K"]), fontsize=7,
+                            textcoords="offset points", xytext=(4, 4))  # fmt: skip
+        for kind, mk in (("untuned", "s"), ("paper Table 3", "*")):
+            pts = [r for r in rows if r["controller"] == c and r["kind"] == kind]
+            if pts:
+                ax.plot([r["p_sys_W"] for r in pts], [r["eta_ess_K"] for r in pts], mk,
+                        color=col, ms=10 if mk == "*" else 7, mfc="none" if mk == "s" else col,
+                        label=f"{c} {kind}")  # fmt: skip
+    ax.set_xlabel("P_sys [W] (Remark 3, mean over the run)")
+    ax.set_ylabel("|η_ess| [K] (after the settling time)")
+    ax.set_title(f"tracking-power trade-off, {scenario}", fontsize=10)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

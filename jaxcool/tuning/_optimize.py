@@ -1,0 +1,130 @@
+"""The optimiser and its jitted step, for a batch of runs (starts x lambdas) tuned together.
+
+One step, for every run r at once (vmapped): J, dJ/dtheta at theta_r with this iteration's noise
+keys; gradient clipping and the optax update; and a guard. A run whose cost, gradient or
+trajectory is not finite does not take the step: it goes back to its previous gains and
+optimiser state and halves its step scale (a backtrack), and the host prints a message. The
+iteration's keys are ``fold_in(seed_key, iteration)``, so the PRNG state is the iteration count:
+a run resumed from a checkpoint draws the same noise as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from .._pytree import pytree_dataclass
+from ._config import TuneConfig
+from ._problem import Data, Problem, value_and_grad
+
+
+def make_schedule(cfg: TuneConfig) -> Any:
+    """The learning-rate schedule of ``cfg`` (a function of the update count)."""
+    lr, n = cfg.learning_rate, cfg.iterations
+    if cfg.schedule == "constant":
+        return optax.constant_schedule(lr)
+    if cfg.schedule == "cosine":
+        return optax.cosine_decay_schedule(lr, decay_steps=n, alpha=0.1)
+    if cfg.schedule == "exponential":
+        return optax.exponential_decay(lr, transition_steps=n, decay_rate=0.1)
+    warm = max(1, n // 10)
+    return optax.warmup_cosine_decay_schedule(0.1 * lr, lr, warm, max(n, warm + 1), 0.1 * lr)
+
+
+def make_optimizer(cfg: TuneConfig) -> optax.GradientTransformation:
+    """``clip_by_global_norm`` (if set) then ``optax.<name>(schedule, **options)``."""
+    try:
+        opt = getattr(optax, cfg.optimizer)(learning_rate=make_schedule(cfg),
+                                            **cfg.optimizer_options)  # fmt: skip
+    except TypeError as e:
+        raise ValueError(f"optimizer.options {cfg.optimizer_options!r} for optax.{cfg.optimizer}: "
+                         f"{e}") from None  # fmt: skip
+    if cfg.clip_norm is not None:
+        return optax.chain(optax.clip_by_global_norm(cfg.clip_norm), opt)
+    return opt
+
+
+@pytree_dataclass
+class TuneState:
+    """Everything a resumed run needs (with the config): leading axis = runs."""
+
+    theta: Any  # [R, n] log-gains to evaluate next
+    opt_state: Any  # optax state, batched over runs
+    prev_theta: Any  # [R, n] the last gains whose evaluation was finite
+    prev_opt_state: Any
+    scale: Any  # [R] step scale, halved at each backtrack
+    iteration: Any  # int32 scalar: steps taken (also the PRNG state)
+
+
+def init_state(opt: optax.GradientTransformation, theta0: Any) -> TuneState:
+    opt_state = jax.vmap(opt.init)(theta0)
+    return TuneState(theta=theta0, opt_state=opt_state, prev_theta=theta0,
+                     prev_opt_state=opt_state, scale=jnp.ones(theta0.shape[:1], theta0.dtype),
+                     iteration=jnp.asarray(0, jnp.int32))  # fmt: skip
+
+
+def make_step(problem: Problem, opt: optax.GradientTransformation, mode: str) -> Any:
+    """``step(state, weights, seed_key, data) -> (state, info)``, jitted."""
+    vg = value_and_grad(problem, mode)
+
+    @jax.jit
+    def step(state: TuneState, weights: Any, seed_key: Any, data: Data) -> tuple[TuneState, dict]:
+        key = jax.random.fold_in(seed_key, state.iteration)
+        J, aux, g = jax.vmap(vg, in_axes=(0, 0, None, None))(state.theta, weights, key, data)
+        ok = jnp.isfinite(J) & jnp.all(jnp.isfinite(g), axis=-1) & aux["finite"]
+        g_safe = jnp.where(ok[:, None], g, 0.0)
+        updates, new_opt = jax.vmap(opt.update)(g_safe, state.opt_state, state.theta)
+        cand = state.theta + state.scale[:, None] * updates
+
+        def pick(a: Any, b: Any) -> Any:
+            return jnp.where(ok.reshape(ok.shape + (1,) * (a.ndim - 1)), a, b)
+
+        new = TuneState(
+            theta=pick(cand, state.prev_theta),
+            opt_state=jax.tree_util.tree_map(pick, new_opt, state.prev_opt_state),
+            prev_theta=pick(state.theta, state.prev_theta),
+            prev_opt_state=jax.tree_util.tree_map(pick, state.opt_state, state.prev_opt_state),
+            scale=jnp.where(ok, state.scale, 0.5 * state.scale),
+            iteration=state.iteration + 1,
+        )  # fmt: skip
+        info = {"J": J, "aux": aux, "grad": g, "grad_norm": jnp.linalg.norm(g, axis=-1),
+                "ok": ok, "theta": state.theta}  # fmt: skip
+        return new, info
+
+    return step
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def evaluate(problem: Problem, theta: Any, weights: Any, key: Any, data: Data) -> tuple[Any, Any]:
+    """J and aux for a batch of runs' log-gains [R, n] (no gradient), one key for all."""
+    from ._problem import objective
+
+    return jax.vmap(lambda th, w: objective(problem, th, w, key, data))(theta, weights)
+
+
+def state_to_arrays(state: TuneState) -> dict[str, Any]:
+    """The state's leaves as NumPy arrays (``leaf_0``, ...), for a checkpoint."""
+    import numpy as np
+
+    return {f"leaf_{i}": np.asarray(x) for i, x in enumerate(jax.tree_util.tree_leaves(state))}
+
+
+def state_from_arrays(template: TuneState, arrays: dict[str, Any]) -> TuneState:
+    """Rebuild a state with ``template``'s structure from ``state_to_arrays`` output; raises
+    ``ValueError`` when the checkpoint does not fit the config (other gains, runs, optimiser)."""
+    leaves, treedef = jax.tree_util.tree_flatten(template)
+    if len(arrays) != len(leaves):
+        raise ValueError(f"checkpoint has {len(arrays)} arrays, this config's state {len(leaves)}: "
+                         "it was written by another config")  # fmt: skip
+    out = []
+    for i, ref in enumerate(leaves):
+        a = arrays[f"leaf_{i}"]
+        if a.shape != jnp.shape(ref) or a.dtype != jnp.asarray(ref).dtype:
+            raise ValueError(f"checkpoint array {i} is {a.shape} {a.dtype}, this config needs "
+                             f"{jnp.shape(ref)} {jnp.asarray(ref).dtype}")  # fmt: skip
+        out.append(jnp.asarray(a))
+    return jax.tree_util.tree_unflatten(treedef, out)

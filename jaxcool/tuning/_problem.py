@@ -1,0 +1,131 @@
+"""The tuning problem: log-gains theta -> simulate every scenario (and noise key) -> cost J.
+
+``theta`` holds log(gain) for the tuned gains only, so every gain stays positive and one step
+changes each gain by a similar relative amount whatever its unit (K_e ~ 6e3 W/K, K_Pp ~ 1e-11
+m^3/(s*Pa)). The other gains stay at their values in ``Data.base_gains``.
+
+Gradients come in two modes with the same result (tested):
+
+- ``reverse``: ``jax.value_and_grad`` through the checkpointed scan of ``simulate``; memory
+  grows with the number of saved blocks (one carry each).
+- ``forward``: one ``jax.jvp`` per tuned gain, vmapped over the basis directions, so the
+  tangents ride along the scan beside the state (sensitivity propagation) and nothing is stored.
+  With 4-10 gains on this CPU it costs ~2-3x a forward run against ~6x for reverse mode.
+
+``auto`` picks forward for up to 16 tuned gains.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from .._pytree import pytree_dataclass
+from .._simulate import SimConfig, simulate
+from ._cost import CostWeights, cost_and_metrics
+
+#: Most tuned gains for which ``auto`` uses forward mode.
+FORWARD_MAX_GAINS = 16
+
+
+@pytree_dataclass
+class Data:
+    """The dynamic inputs of the objective (new values never recompile)."""
+
+    params: Any  # PlantParams
+    scenarios: tuple  # Scenario pytrees
+    scenario_weights: Any  # [n_scenarios], normalised to sum to 1
+    base_gains: Any  # the controller's gain pytree (untuned gains are taken from here)
+
+
+@dataclasses.dataclass(frozen=True)
+class Problem:
+    """The static part: what is simulated and how (changing it recompiles)."""
+
+    plant: Any
+    controller: Any
+    sim: SimConfig
+    tune: tuple[str, ...]  # names of the tuned gains, the order of theta
+    noise_keys: int = 1
+    robust: Any = None  # a ``RobustSpec``: J becomes a risk measure over a Monte Carlo batch
+
+    def gains(self, theta: Any, base_gains: Any) -> Any:
+        """The full gain pytree with the tuned gains set to exp(theta)."""
+        vals = {name: jnp.exp(theta[i]) for i, name in enumerate(self.tune)}
+        return dataclasses.replace(base_gains, **vals)
+
+    def theta(self, gains: Any) -> Any:
+        """log of the tuned gains of ``gains``."""
+        return jnp.log(jnp.stack([jnp.asarray(getattr(gains, n)) for n in self.tune]))
+
+    def mode(self, gradient: str) -> str:
+        if gradient == "auto":
+            return "forward" if len(self.tune) <= FORWARD_MAX_GAINS else "reverse"
+        return gradient
+
+
+def scenario_params(params: Any, scenario: Any) -> Any:
+    """``params`` with the scenario's nominal pump speed, if it sets one (as ``jaxcool
+    simulate`` does): paper-test2 runs the pump around 40 rad/s."""
+    if scenario.omega_po is None:
+        return params
+    return dataclasses.replace(params, omega_po=jnp.asarray(scenario.omega_po,
+                                                             jnp.asarray(params.C_e).dtype))
+
+
+def objective(problem: Problem, theta: Any, weights: CostWeights, key: Any, data: Data
+              ) -> tuple[Any, dict[str, Any]]:  # fmt: skip
+    """J(theta): the weighted mean over scenarios of the cost averaged over ``noise_keys``
+    noise realisations (the same keys for every scenario). ``aux`` holds each scenario's
+    metrics (mean over keys) under ``s{i}/name`` and ``finite`` (all runs stayed finite)."""
+    gains = problem.gains(theta, data.base_gains)
+    if problem.robust is not None:
+        from ._robust import robust_objective
+
+        return robust_objective(problem, gains, weights, key, data)
+    keys = jax.random.split(key, problem.noise_keys)
+    total = 0.0
+    aux: dict[str, Any] = {}
+    finite = jnp.asarray(True)
+    for i, scenario in enumerate(data.scenarios):
+
+        def one(k: Any, scenario: Any = scenario) -> tuple[Any, dict[str, Any]]:
+            traj = simulate(problem.plant, problem.controller,
+                            scenario_params(data.params, scenario), gains, scenario, k,
+                            problem.sim)  # fmt: skip
+            return cost_and_metrics(traj, weights)
+
+        J, m = jax.vmap(one)(keys)
+        total = total + data.scenario_weights[i] * jnp.mean(J)
+        finite = finite & jnp.all(m.pop("finite"))
+        for k, v in m.items():
+            aux[f"s{i}/{k}"] = jnp.mean(v)
+    aux["finite"] = finite
+    return total, aux
+
+
+def value_and_grad(problem: Problem, mode: str) -> Any:
+    """``f(theta, weights, key, data) -> (J, aux, dJ/dtheta)`` for one run, by ``mode``."""
+
+    def f(theta: Any, weights: Any, key: Any, data: Data) -> tuple[Any, Any, Any]:
+        if mode == "reverse":
+            (J, aux), g = jax.value_and_grad(objective, argnums=1, has_aux=True)(
+                problem, theta, weights, key, data)  # fmt: skip
+            return J, aux, g
+
+        def jvp(v: Any) -> tuple[Any, Any, Any]:
+            (J, aux), (dJ, _) = jax.jvp(lambda th: objective(problem, th, weights, key, data),
+                                        (theta,), (v,))  # fmt: skip
+            return J, aux, dJ
+
+        basis = jnp.eye(theta.shape[0], dtype=theta.dtype)
+        # The primal does not depend on the direction, so vmap computes it once.
+        J, aux, g = jax.vmap(jvp, out_axes=(None, None, 0))(basis)
+        return J, aux, g
+
+    if mode not in ("forward", "reverse"):
+        raise ValueError(f"gradient mode {mode!r}; valid: forward, reverse")
+    return f

@@ -1,0 +1,250 @@
+"""A tuning run in memory: config -> (problem, data, runs) -> iterate the jitted step.
+
+The runs are every initial gain set ("starts": the config's ``gains.initial`` and each
+``[[gains.starts]]``) crossed with every power weight lambda (one, or ``pareto.lambdas``); they
+are tuned together as one vmapped batch, which on a CPU costs little more than one run because a
+single closed loop does not fill the machine. Files, checkpoints and the progress bar are the
+caller's (``jaxcool.io.tuning_files``); this module returns arrays and Python records.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._simulate import PAPER_NOISE_SIGMA, SimConfig
+from ._config import TuneConfig
+from ._cost import TERMS, CostWeights
+from ._optimize import TuneState, evaluate, init_state, make_optimizer, make_step
+from ._problem import Data, Problem
+
+
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """A resolved config: static problem, dynamic data, and the batch of runs."""
+
+    cfg: TuneConfig
+    problem: Problem
+    data: Data
+    weights: CostWeights  # batched over runs: leading axis R
+    theta0: Any  # [R, n]
+    runs: tuple[dict[str, Any], ...]  # per run: {"start": i, "lambda": lam}
+    mode: str  # forward | reverse
+    seed_key: Any
+    step: Any
+    optimizer: Any
+    scenario_names: tuple[str, ...]
+
+    def gains(self, theta: Any) -> Any:
+        return self.problem.gains(jnp.asarray(theta), self.data.base_gains)
+
+    def gains_dict(self, theta: Any) -> dict[str, float]:
+        g = self.gains(theta)
+        return {f.name: float(getattr(g, f.name)) for f in dataclasses.fields(g)}
+
+
+def _dtype() -> Any:
+    return jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+
+
+def build(cfg: TuneConfig, lambdas: tuple[float, ...] | None = None, params: Any = None,
+          scenarios: tuple | None = None, robust: Any = None) -> Setup:  # fmt: skip
+    """Resolve ``cfg`` into a ``Setup``. ``lambdas`` overrides the power weight with a sweep;
+    ``params``/``scenarios`` override what the config names (tests); ``robust``: a
+    ``RobustSpec`` makes J a risk measure over Monte Carlo batches."""
+    from .. import cli
+    from .._params import cast
+    from ..controllers import get_controller
+    from ..plants import get_plant
+
+    dtype = _dtype()
+    plant = get_plant(cfg.plant)
+    controller = get_controller(cfg.controller)
+    if params is None:
+        params = cli.resolve_params(cfg.params, {})
+    params = cast(params, dtype)
+    if scenarios is None:
+        scenarios = []
+        for s in cfg.scenarios:
+            sc = cli.resolve_scenario(s.name)
+            kw = {}
+            if s.duration is not None:
+                kw["duration"] = s.duration
+                kw["settle"] = min(sc.settle, s.duration / 2) if s.settle is None else s.settle
+            elif s.settle is not None:
+                kw["settle"] = s.settle
+            if kw.get("settle", 0.0) >= kw.get("duration", sc.duration):
+                raise ValueError(f"scenario {s.name}: settle = {kw['settle']} s must be below "
+                                 f"its duration {kw.get('duration', sc.duration)} s")  # fmt: skip
+            scenarios.append(dataclasses.replace(sc, **kw) if kw else sc)
+        scenarios = tuple(scenarios)
+    sw = np.array([s.weight for s in cfg.scenarios], float)
+    sim = SimConfig(control_dt=cfg.control_dt, substeps=cfg.substeps, save_every=cfg.save_every,
+                    noise=cfg.noise, soft_peak_tau=cfg.peak_tau_K,
+                    noise_sigma=PAPER_NOISE_SIGMA if cfg.noise_sigma is None else cfg.noise_sigma)  # fmt: skip
+    problem = Problem(plant=plant, controller=controller, sim=sim, tune=cfg.tune,
+                      noise_keys=cfg.noise_keys, robust=robust)  # fmt: skip
+    if robust is not None:
+        from ..uncertainty import check_spec
+        from ._problem import scenario_params
+
+        for sc in scenarios:
+            check_spec(robust.spec, scenario_params(params, sc), sc, sim.noise_sigma)
+    base = dataclasses.replace(controller.default_gains(), **cfg.initial)
+    base = cast(jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), base), dtype)
+    data = Data(params=params, scenarios=tuple(scenarios),
+                scenario_weights=jnp.asarray(sw / sw.sum(), dtype), base_gains=base)  # fmt: skip
+    starts = [dict(cfg.initial)] + [{**cfg.initial, **s} for s in cfg.starts]
+    lams = tuple(lambdas) if lambdas else (cfg.cost["power"],)
+    runs, thetas = [], []
+    for i, st in enumerate(starts):
+        th = problem.theta(dataclasses.replace(base, **st))
+        for lam in lams:
+            runs.append({"start": i, "lambda": float(lam)})
+            thetas.append(th)
+    theta0 = jnp.stack(thetas).astype(dtype)
+    bad = ~np.isfinite(np.asarray(theta0))
+    if bad.any():
+        r, j = map(int, np.argwhere(bad)[0])
+        name = problem.tune[j]
+        raise ValueError(f"gain {name} = {float(np.exp(theta0[r, j]))!r} (start {runs[r]['start']}) "
+                         "cannot be tuned in log space: give gains.initial."
+                         f"{name} a value > 0, or leave it out of gains.tune")  # fmt: skip
+    c = cfg.cost
+    R = len(runs)
+
+    def full(v: float) -> Any:
+        return jnp.full((R,), v, dtype)
+
+    weights = CostWeights(rms=full(c["rms"]), peak=full(c["peak"]),
+                          power=jnp.asarray([r["lambda"] for r in runs], dtype),
+                          saturation=full(c["saturation"]), guard=full(c["guard"]),
+                          e_ref=full(c["e_ref_K"]), P_ref=full(c["P_ref_W"]))  # fmt: skip
+    opt, step = _optimizer_and_step(problem, _optimizer_key(cfg), problem.mode(cfg.gradient))
+    mode = problem.mode(cfg.gradient)
+    return Setup(cfg=cfg, problem=problem, data=data, weights=weights, theta0=theta0,
+                 runs=tuple(runs), mode=mode, seed_key=jax.random.PRNGKey(cfg.seed),
+                 step=step, optimizer=opt,
+                 scenario_names=tuple(s.name for s in cfg.scenarios))  # fmt: skip
+
+
+def _optimizer_key(cfg: TuneConfig) -> tuple:
+    # a constant schedule does not depend on the number of iterations
+    its = 0 if cfg.schedule == "constant" else cfg.iterations
+    return (cfg.optimizer, cfg.learning_rate, cfg.schedule, its, cfg.clip_norm,
+            tuple(sorted((k, repr(v)) for k, v in cfg.optimizer_options.items())))  # fmt: skip
+
+
+@functools.lru_cache(maxsize=16)
+def _optimizer_and_step(problem: Problem, opt_key: tuple, mode: str) -> tuple[Any, Any]:
+    """One optimiser and jitted step per (problem, optimiser settings, mode): building the same
+    config twice in a process (a resume, the Pareto runs, tests) reuses the compiled step."""
+    name, lr, schedule, iterations, clip, options = opt_key
+    cfg = TuneConfig(controller="", scenarios=(), optimizer=name, learning_rate=lr,
+                     schedule=schedule, iterations=iterations, clip_norm=clip,
+                     optimizer_options={k: eval_literal(v) for k, v in options})  # fmt: skip
+    opt = make_optimizer(cfg)
+    return opt, make_step(problem, opt, mode)
+
+
+def eval_literal(text: str) -> Any:
+    import ast
+
+    return ast.literal_eval(text)
+
+
+def initial_state(setup: Setup) -> TuneState:
+    return init_state(setup.optimizer, setup.theta0)
+
+
+def new_record(setup: Setup) -> dict[str, Any]:
+    """Host-side record of a run: history rows and each run's best evaluated point."""
+    R = len(setup.runs)
+    return {"history": [], "best_J": [float("inf")] * R,
+            "best_theta": [list(map(float, np.asarray(setup.theta0[r]))) for r in range(R)],
+            "best_iteration": [-1] * R, "rejected": [0] * R}  # fmt: skip
+
+
+def history_rows(setup: Setup, info: dict[str, Any], iteration: int, lr: float,
+                 wall_s: float) -> list[dict[str, Any]]:  # fmt: skip
+    """One CSV row per run for one step's ``info`` (the gains evaluated, not the update)."""
+    rows = []
+    info = jax.tree_util.tree_map(np.asarray, info)
+    for r, run in enumerate(setup.runs):
+        row: dict[str, Any] = {"iteration": iteration, "run": r, "start": run["start"],
+                               "lambda": run["lambda"], "J": float(info["J"][r])}  # fmt: skip
+        for t in TERMS:
+            row[t] = float(np.sum([info["aux"][f"s{i}/{t}"][r] * float(setup.data.scenario_weights[i])
+                                   for i in range(len(setup.scenario_names))]))  # fmt: skip
+        row["eta_ess_K"] = float(info["aux"]["s0/eta_ess_K"][r])
+        row["p_sys_W"] = float(info["aux"]["s0/p_sys_W"][r])
+        row["grad_norm"] = float(info["grad_norm"][r])
+        row["accepted"] = bool(info["ok"][r])
+        row["lr"] = lr
+        row["wall_s"] = wall_s
+        for j, name in enumerate(setup.problem.tune):
+            row[name] = float(np.exp(info["theta"][r, j]))
+        rows.append(row)
+    return rows
+
+
+def update_record(record: dict[str, Any], info: dict[str, Any], rows: list[dict[str, Any]]) -> list[str]:
+    """Add a step's rows; returns messages for rejected steps."""
+    msgs = []
+    record["history"].extend(rows)
+    for r, row in enumerate(rows):
+        if row["accepted"] and row["J"] < record["best_J"][r]:
+            record["best_J"][r] = row["J"]
+            record["best_theta"][r] = list(map(float, np.asarray(info["theta"][r])))
+            record["best_iteration"][r] = row["iteration"]
+        if not row["accepted"]:
+            record["rejected"][r] += 1
+            msgs.append(f"iteration {row['iteration']}, run {r}: cost, gradient or trajectory not "
+                        "finite at these gains; step rejected, back to the previous gains with "
+                        "half the step")  # fmt: skip
+    return msgs
+
+
+def iterate(setup: Setup, state: TuneState, record: dict[str, Any], until: int,
+            on_step: Callable[[TuneState, list[dict[str, Any]], list[str]], bool] | None = None,
+            clock: Callable[[], float] | None = None) -> TuneState:  # fmt: skip
+    """Step until ``state.iteration == until``. ``on_step(state, rows, messages)`` runs after
+    each step (progress, checkpoints); it returns True to stop early."""
+    import time
+
+    clock = clock or time.perf_counter
+    sched = make_schedule_fn(setup)
+    while int(state.iteration) < until:
+        it = int(state.iteration)
+        t0 = clock()
+        state, info = setup.step(state, setup.weights, setup.seed_key, setup.data)
+        jax.block_until_ready(state)
+        rows = history_rows(setup, info, it, sched(it), clock() - t0)
+        msgs = update_record(record, info, rows)
+        if it == 0 and not all(r["accepted"] for r in rows):
+            bad = [r for r, row in enumerate(rows) if not row["accepted"]]
+            raise ValueError(f"run(s) {bad}: the initial gains give a non-finite cost, gradient or "
+                             f"trajectory ({[setup.runs[b] for b in bad]}); change gains.initial "
+                             "or gains.starts")  # fmt: skip
+        if on_step is not None and on_step(state, rows, msgs):
+            break
+    return state
+
+
+def make_schedule_fn(setup: Setup) -> Callable[[int], float]:
+    from ._optimize import make_schedule
+
+    s = make_schedule(setup.cfg)
+    return lambda i: float(s(i))
+
+
+def final_evaluation(setup: Setup, thetas: Any, key: Any) -> tuple[np.ndarray, dict[str, Any]]:
+    """J and per-scenario metrics of log-gains [R, n] with a fixed key (noise as configured)."""
+    J, aux = evaluate(setup.problem, jnp.asarray(thetas), setup.weights, key, setup.data)
+    return np.asarray(J), jax.tree_util.tree_map(np.asarray, aux)

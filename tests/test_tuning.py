@@ -1,0 +1,230 @@
+"""Gradient-based tuning: gradients vs finite differences, forward == reverse, the guard on
+non-finite steps, exact resume, config validation and the CLI."""
+
+import csv
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxcool as jc
+from jaxcool.cli import main
+from jaxcool.io.tuning_files import run_tune
+from jaxcool.tuning import ConfigError, CostWeights, Data, Problem, objective, parse_config
+from jaxcool.tuning._run import build, initial_state, iterate, new_record
+
+
+def _problem(controller, plant, tune, duration=1.0, scenario="paper-test2"):
+    ctrl = jc.get_controller(controller)
+    sc = dataclasses.replace(jc.get_scenario(scenario), duration=duration, settle=duration / 4)
+    params = jc.bench()
+    prob = Problem(plant=jc.get_plant(plant), controller=ctrl,
+                   sim=jc.SimConfig(save_every=10), tune=tune)
+    data = Data(params=params, scenarios=(sc,), scenario_weights=jnp.ones(1),
+                base_gains=ctrl.default_gains())
+    w = CostWeights(rms=1.0, peak=0.5, power=0.5)
+    return prob, data, w
+
+
+def _fd_check(prob, data, w, h=1e-5):
+    key = jax.random.PRNGKey(3)
+    th = prob.theta(data.base_gains)
+    f = jax.jit(lambda t: objective(prob, t, w, key, data)[0])
+    g = jax.grad(f)(th)
+    fd = np.array([(f(th.at[i].add(h)) - f(th.at[i].add(-h))) / (2 * h)
+                   for i in range(th.shape[0])])
+    return np.asarray(g), fd
+
+
+@pytest.mark.parametrize("controller,plant,tune,scenario,duration,h", [
+    # The published law on the paper's plant (eqs. 12-14). Over 1 s of paper-fig3 T_vr sits at
+    # its clip (dJ/dK_r = 0 exactly); on paper-test2 K_r acts, but weakly (dJ/dlogK_r = 2.5e-8
+    # against 4e-2 for K_e: a change of J at round-off level, where central differences
+    # wander by 1 % with the step), so it is held to the vector-wise bound. Longer horizons are no check:
+    # the loop runs away (eq. 14), and at 2 s of paper-fig3 a switch of the law inside the
+    # difference interval gives FD -460 against AD 3.8e5; at 10 s the gradients reach 1e19.
+    ("backstepping-paper", "paper", ("K_e", "K_p", "K_f"), "paper-fig3", 1.0, 1e-5),
+    ("backstepping-paper", "paper", ("K_e", "K_r", "K_p"), "paper-test2", 0.5, 1e-5),
+    ("backstepping", "hydraulic", ("K_e", "K_r", "K_p", "K_f", "K_Pp", "K_Pf"), "paper-test2",
+     1.0, 1e-5),
+])
+def test_reverse_gradient_matches_central_differences(controller, plant, tune, scenario,
+                                                      duration, h):
+    """Reverse mode through the checkpointed scan (noise on, fixed key) vs central differences
+    in log-gain, float64: relative error below 1e-4 for each gain whose sensitivity is at least
+    1e-5 of the largest, and below 1e-4 of the largest for the rest."""
+    prob, data, w = _problem(controller, plant, tune, duration, scenario)
+    g, fd = _fd_check(prob, data, w, h)
+    assert np.all(np.abs(g) > 0), g
+    big = np.abs(fd) >= 1e-5 * np.max(np.abs(fd))
+    np.testing.assert_allclose(g[big], fd[big], rtol=1e-4, atol=0)
+    np.testing.assert_allclose(g, fd, rtol=0, atol=1e-4 * np.max(np.abs(fd)))
+
+
+def test_forward_mode_equals_reverse_mode():
+    from jaxcool.tuning import value_and_grad
+
+    prob, data, w = _problem("backstepping", "hydraulic", ("K_e", "K_r", "K_p", "K_f"), 0.5)
+    th = prob.theta(data.base_gains)
+    key = jax.random.PRNGKey(0)
+    Jf, _, gf = jax.jit(value_and_grad(prob, "forward"))(th, w, key, data)
+    Jr, _, gr = jax.jit(value_and_grad(prob, "reverse"))(th, w, key, data)
+    assert float(Jf) == pytest.approx(float(Jr), rel=1e-14)
+    np.testing.assert_allclose(gf, gr, rtol=1e-9, atol=1e-12 * float(jnp.max(jnp.abs(gr))))
+
+
+def _cfg(tmp_path, **over):
+    data = {
+        "run": {"controller": "pid", "iterations": 4, "checkpoint_every": 2, "seed": 1},
+        "scenario": [{"name": "paper-test2", "duration": 1.0, "settle": 0.25}],
+        "noise": {"keys": 2},
+        "gains": {"tune": ["K_P", "K_I", "K_D"], "starts": [{"K_P": 0.5}]},
+        "optimizer": {"learning_rate": 0.2, "schedule": "cosine"},
+    }
+    for k, v in over.items():
+        data[k] = {**data.get(k, {}), **v}
+    return parse_config(data)
+
+
+def test_resume_equals_uninterrupted_run(tmp_path):
+    cfg = _cfg(tmp_path)
+    full = run_tune(cfg, tmp_path / "a", progress=False, plots=False)
+    stopped = run_tune(cfg, tmp_path / "b", progress=False, plots=False, stop_after=2)
+    assert stopped == {"stopped_at": 2}
+    resumed = run_tune(cfg, tmp_path / "b", resume=True, progress=False, plots=False)
+    for r0, r1 in zip(full["runs"], resumed["runs"], strict=True):
+        for k in r0["gains"]:
+            assert r1["gains"][k] == pytest.approx(r0["gains"][k], rel=1e-12, abs=0)
+    h0 = (tmp_path / "a" / "history.csv").read_text().splitlines()
+    h1 = (tmp_path / "b" / "history.csv").read_text().splitlines()
+    strip = [lambda line: line.split(",")[:15] + line.split(",")[16:]]  # drop wall_s
+    assert [strip[0](x) for x in h0] == [strip[0](x) for x in h1]
+    # the tuned gains are better than the initial ones on the tuning cost
+    assert full["J"] < full["J_initial"]
+    # a checkpoint from another config is refused with the differing field named
+    other = dataclasses.replace(cfg, learning_rate=0.3)
+    with pytest.raises(ValueError, match="learning_rate"):
+        run_tune(other, tmp_path / "b", resume=True, progress=False, plots=False)
+
+
+def test_non_finite_step_is_rejected_and_backtracked():
+    """A step whose cost or trajectory is not finite is never applied: the run returns to its
+    last good gains with half the step. (The valve clips keep even absurd finite gains finite,
+    so infinite gains stand in for a step that went wrong.)"""
+    cfg = parse_config({
+        "run": {"controller": "pid", "iterations": 3},
+        "scenario": [{"name": "paper-test2", "duration": 1.0, "settle": 0.25}],
+        "gains": {"tune": ["K_P", "K_D"]},
+        "optimizer": {"name": "sgd", "learning_rate": 0.1},
+        "cost": {"power": 0.0},
+    })
+    setup = build(cfg)
+    state = initial_state(setup)
+    # as if step 1 had proposed infinite gains (step 0's bad initial gains are an error)
+    state = dataclasses.replace(state, theta=state.theta + jnp.inf, prev_theta=state.theta,
+                                iteration=jnp.asarray(1, jnp.int32))
+    rec = new_record(setup)
+    msgs = []
+    state = iterate(setup, state, rec, 2, on_step=lambda s, rows, m: msgs.extend(m) or False)
+    assert not rec["history"][-1]["accepted"]
+    assert msgs and "step rejected" in msgs[0]
+    np.testing.assert_array_equal(np.asarray(state.theta), np.asarray(setup.theta0))
+    assert float(state.scale[0]) == 0.5
+
+
+@pytest.mark.parametrize("over,match", [
+    ({"run": {"controller": "nope"}}, "run.controller"),
+    ({"gains": {"tune": ["K_X"]}}, "gains.tune"),
+    ({"optimizer": {"name": "adamm"}}, "optimizer.name"),
+    ({"optimizer": {"learning_rate": -1.0}}, "optimizer.learning_rate"),
+    ({"cost": {"powr": 1.0}}, "cost: unknown field"),
+    ({"noise": {"keys": 0}}, "noise.keys"),
+])
+def test_config_errors_name_the_field(tmp_path, over, match):
+    with pytest.raises(ConfigError, match=match):
+        _cfg(tmp_path, **over)
+
+
+def test_zero_gain_cannot_be_tuned_in_log_space(tmp_path):
+    with pytest.raises(ConfigError, match="gains.initial.K_I"):
+        _cfg(tmp_path, gains={"initial": {"K_I": 0.0}})
+    # a default gain of 0 (backstepping's pump pressure integral) is refused when tuned
+    cfg = parse_config({"run": {"controller": "backstepping"},
+                        "scenario": [{"name": "paper-test2"}],
+                        "gains": {"tune": ["K_e", "K_IPp"]}})
+    with pytest.raises(ValueError, match="gains.initial.K_IPp"):
+        build(cfg)
+
+
+def test_cli_tune_writes_results_and_bad_config_exits_2(tmp_path, capsys):
+    cfgfile = tmp_path / "t.toml"
+    cfgfile.write_text(
+        '[run]\ncontroller = "pid"\niterations = 2\n[[scenario]]\nname = "paper-test2"\n'
+        'duration = 1.0\nsettle = 0.25\n[gains]\ntune = ["K_P", "K_D"]\n')
+    out = tmp_path / "out"
+    assert main(["tune", "--config", str(cfgfile), "--out", str(out), "--no-progress"]) == 0
+    best = json.loads((out / "best_gains.json").read_text())
+    assert set(best["gains"]) == {"K_P", "K_I", "K_D"}
+    for f in ("history.csv", "cost_history.png", "tuned_vs_initial.png", "config.toml"):
+        assert (out / f).exists(), f
+    assert "gains:" in capsys.readouterr().out
+    cfgfile.write_text('[run]\ncontroller = "pid"\niterations = 0\n')
+    assert main(["tune", "--config", str(cfgfile), "--out", str(out)]) == 2
+    assert "run.iterations" in capsys.readouterr().err
+
+
+def test_pareto_front_over_lambda(tmp_path, capsys):
+    """Two lambdas tuned as one batch: the larger power weight ends at lower P_sys; Table 3
+    and the untuned point are in the front; bad config exits 2."""
+    (tmp_path / "pid.toml").write_text(
+        '[run]\ncontroller = "pid"\niterations = 3\n[[scenario]]\nname = "paper-test2"\n'
+        'duration = 1.0\nsettle = 0.25\n[gains]\ntune = ["K_P", "K_D"]\n'
+        '[optimizer]\nlearning_rate = 0.3\n')
+    (tmp_path / "p.toml").write_text('configs = ["pid.toml"]\nlambdas = [0.0, 20.0]\n')
+    out = tmp_path / "front"
+    assert main(["pareto", "--config", str(tmp_path / "p.toml"), "--out", str(out),
+                 "--no-progress"]) == 0
+    rows = list(csv.DictReader(open(out / "front.csv")))
+    tuned = {float(r["lambda"]): r for r in rows if r["kind"] == "tuned"}
+    assert set(tuned) == {0.0, 20.0}
+    assert float(tuned[20.0]["p_sys_W"]) < float(tuned[0.0]["p_sys_W"])
+    assert {r["kind"] for r in rows} == {"tuned", "untuned", "paper Table 3"}
+    assert (out / "front.png").exists()
+    (tmp_path / "p.toml").write_text('configs = ["pid.toml"]\nlambdas = [-1.0]\n')
+    assert main(["pareto", "--config", str(tmp_path / "p.toml"), "--out", str(out)]) == 2
+    assert "lambdas" in capsys.readouterr().err
+
+
+def test_risk_measures():
+    from jaxcool.tuning._robust import RobustSpec, risk
+
+    J = jnp.arange(1.0, 11.0)  # 1..10
+    assert float(risk(J, RobustSpec(measure="mean"))) == pytest.approx(5.5)
+    assert float(risk(J, RobustSpec(measure="mean_std", k=2.0))) == pytest.approx(
+        5.5 + 2 * float(jnp.std(J)))
+    # CVaR at 0.8: the mean of the worst ceil(0.2 * 10) = 2 costs
+    assert float(risk(J, RobustSpec(measure="cvar", alpha=0.8))) == pytest.approx(9.5)
+
+
+def test_cli_robust_tune_over_monte_carlo_batches(tmp_path, capsys):
+    """--robust: J is the CVaR over a fresh batch of sampled plants each step; the run writes
+    the risk spec and its history records the batch's p95 |eta_ess| and failures."""
+    cfgfile = tmp_path / "t.toml"
+    cfgfile.write_text(
+        '[run]\ncontroller = "pid"\niterations = 2\n[[scenario]]\nname = "paper-test2"\n'
+        'duration = 1.0\nsettle = 0.25\n[gains]\ntune = ["K_P", "K_D"]\n')
+    (tmp_path / "r.toml").write_text('[risk]\nmeasure = "cvar"\nalpha = 0.5\nsamples = 4\n')
+    out = tmp_path / "out"
+    assert main(["tune", "--config", str(cfgfile), "--robust", str(tmp_path / "r.toml"),
+                 "--out", str(out), "--no-progress"]) == 0
+    best = json.loads((out / "best_gains.json").read_text())
+    m = best["metrics"]["paper-test2"]
+    assert m["failed"] == 0 and m["eta_ess_p95_K"] >= m["eta_ess_K"] > 0
+    assert (out / "risk.toml").exists()
+    (tmp_path / "r.toml").write_text('[risk]\nmeasure = "var"\n')
+    assert main(["tune", "--config", str(cfgfile), "--robust", str(tmp_path / "r.toml"),
+                 "--out", str(out)]) == 2
+    assert "risk.measure" in capsys.readouterr().err
