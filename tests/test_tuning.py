@@ -4,6 +4,7 @@ non-finite steps, exact resume, config validation and the CLI."""
 import csv
 import dataclasses
 import json
+import tomllib
 
 import jax
 import jax.numpy as jnp
@@ -62,28 +63,40 @@ def test_reverse_gradient_matches_central_differences(controller, plant, tune, s
     big = np.abs(fd) >= 1e-5 * np.max(np.abs(fd))
     np.testing.assert_allclose(g[big], fd[big], rtol=1e-4, atol=0)
     np.testing.assert_allclose(g, fd, rtol=0, atol=1e-4 * np.max(np.abs(fd)))
+    if controller == "backstepping":
+        # forward-mode sensitivities give the same gradient as reverse mode
+        from jaxcool.tuning import value_and_grad
+
+        th, key = prob.theta(data.base_gains), jax.random.PRNGKey(3)
+        gf = jax.jit(value_and_grad(prob, "forward"))(th, w, key, data)[2]
+        np.testing.assert_allclose(gf, g, rtol=1e-9, atol=1e-12 * np.max(np.abs(g)))
 
 
-def test_forward_mode_equals_reverse_mode():
-    from jaxcool.tuning import value_and_grad
-
-    prob, data, w = _problem("backstepping", "hydraulic", ("K_e", "K_r", "K_p", "K_f"), 0.5)
-    th = prob.theta(data.base_gains)
-    key = jax.random.PRNGKey(0)
-    Jf, _, gf = jax.jit(value_and_grad(prob, "forward"))(th, w, key, data)
-    Jr, _, gr = jax.jit(value_and_grad(prob, "reverse"))(th, w, key, data)
-    assert float(Jf) == pytest.approx(float(Jr), rel=1e-14)
-    np.testing.assert_allclose(gf, gr, rtol=1e-9, atol=1e-12 * float(jnp.max(jnp.abs(gr))))
+# One small PID problem for the run-level tests: they share its compiled step (the step is
+# cached per problem and optimiser, and a constant schedule does not depend on the iterations).
+PID_TOML = """
+[run]
+controller = "pid"
+iterations = 4
+checkpoint_every = 2
+seed = 1
+[[scenario]]
+name = "paper-test2"
+duration = 1.0
+settle = 0.25
+[noise]
+keys = 2
+[gains]
+tune = ["K_P", "K_D"]
+[[gains.starts]]
+K_P = 0.5
+[optimizer]
+learning_rate = 0.3
+"""
 
 
 def _cfg(tmp_path, **over):
-    data = {
-        "run": {"controller": "pid", "iterations": 4, "checkpoint_every": 2, "seed": 1},
-        "scenario": [{"name": "paper-test2", "duration": 1.0, "settle": 0.25}],
-        "noise": {"keys": 2},
-        "gains": {"tune": ["K_P", "K_I", "K_D"], "starts": [{"K_P": 0.5}]},
-        "optimizer": {"learning_rate": 0.2, "schedule": "cosine"},
-    }
+    data = tomllib.loads(PID_TOML)
     for k, v in over.items():
         data[k] = {**data.get(k, {}), **v}
     return parse_config(data)
@@ -114,13 +127,7 @@ def test_non_finite_step_is_rejected_and_backtracked():
     """A step whose cost or trajectory is not finite is never applied: the run returns to its
     last good gains with half the step. (The valve clips keep even absurd finite gains finite,
     so infinite gains stand in for a step that went wrong.)"""
-    cfg = parse_config({
-        "run": {"controller": "pid", "iterations": 3},
-        "scenario": [{"name": "paper-test2", "duration": 1.0, "settle": 0.25}],
-        "gains": {"tune": ["K_P", "K_D"]},
-        "optimizer": {"name": "sgd", "learning_rate": 0.1},
-        "cost": {"power": 0.0},
-    })
+    cfg = _cfg(None)
     setup = build(cfg)
     state = initial_state(setup)
     # as if step 1 had proposed infinite gains (step 0's bad initial gains are an error)
@@ -132,7 +139,7 @@ def test_non_finite_step_is_rejected_and_backtracked():
     assert not rec["history"][-1]["accepted"]
     assert msgs and "step rejected" in msgs[0]
     np.testing.assert_array_equal(np.asarray(state.theta), np.asarray(setup.theta0))
-    assert float(state.scale[0]) == 0.5
+    np.testing.assert_array_equal(np.asarray(state.scale), 0.5)
 
 
 @pytest.mark.parametrize("over,match", [
@@ -150,7 +157,7 @@ def test_config_errors_name_the_field(tmp_path, over, match):
 
 def test_zero_gain_cannot_be_tuned_in_log_space(tmp_path):
     with pytest.raises(ConfigError, match="gains.initial.K_I"):
-        _cfg(tmp_path, gains={"initial": {"K_I": 0.0}})
+        _cfg(tmp_path, gains={"tune": ["K_P", "K_I"], "initial": {"K_I": 0.0}})
     # a default gain of 0 (backstepping's pump pressure integral) is refused when tuned
     cfg = parse_config({"run": {"controller": "backstepping"},
                         "scenario": [{"name": "paper-test2"}],
@@ -161,9 +168,7 @@ def test_zero_gain_cannot_be_tuned_in_log_space(tmp_path):
 
 def test_cli_tune_writes_results_and_bad_config_exits_2(tmp_path, capsys):
     cfgfile = tmp_path / "t.toml"
-    cfgfile.write_text(
-        '[run]\ncontroller = "pid"\niterations = 2\n[[scenario]]\nname = "paper-test2"\n'
-        'duration = 1.0\nsettle = 0.25\n[gains]\ntune = ["K_P", "K_D"]\n')
+    cfgfile.write_text(PID_TOML.replace("iterations = 4", "iterations = 2"))
     out = tmp_path / "out"
     assert main(["tune", "--config", str(cfgfile), "--out", str(out), "--no-progress"]) == 0
     best = json.loads((out / "best_gains.json").read_text())
@@ -179,10 +184,7 @@ def test_cli_tune_writes_results_and_bad_config_exits_2(tmp_path, capsys):
 def test_pareto_front_over_lambda(tmp_path, capsys):
     """Two lambdas tuned as one batch: the larger power weight ends at lower P_sys; Table 3
     and the untuned point are in the front; bad config exits 2."""
-    (tmp_path / "pid.toml").write_text(
-        '[run]\ncontroller = "pid"\niterations = 3\n[[scenario]]\nname = "paper-test2"\n'
-        'duration = 1.0\nsettle = 0.25\n[gains]\ntune = ["K_P", "K_D"]\n'
-        '[optimizer]\nlearning_rate = 0.3\n')
+    (tmp_path / "pid.toml").write_text(PID_TOML)
     (tmp_path / "p.toml").write_text('configs = ["pid.toml"]\nlambdas = [0.0, 20.0]\n')
     out = tmp_path / "front"
     assert main(["pareto", "--config", str(tmp_path / "p.toml"), "--out", str(out),
