@@ -83,23 +83,22 @@ def evaluate(runs: Path, gain_sets: dict, n: int, out: Path) -> dict:
     return res
 
 
-def scipy_loop(n_samples: int = 3, horizon: float = 20.0) -> dict:
-    """solve_ivp(Radau) per 5 ms period, NumPy vector field via jax on host? No: the
-    benchmarks' NumPy port of the hydraulic plant (benchmarks/numpy_plant.py)."""
-    import importlib.util
+def scipy_loop(horizon: float = 5.0) -> dict:
+    """SciPy ``solve_ivp`` (Radau, then RK45) per 5 ms period on the benchmarks' NumPy port of
+    the hydraulic plant (``benchmarks/bench_numpy.scipy_case``; the controller is jaxcool's, one
+    jitted call per period), timed over ``horizon`` seconds and extrapolated to 600 s."""
     import sys
 
-    spec = importlib.util.spec_from_file_location("bench_scipy", ROOT / "benchmarks" / "bench_numpy.py")
-    if spec is None or spec.loader is None:
-        return {"skipped": "benchmarks/bench_numpy.py not found"}
     sys.path.insert(0, str(ROOT / "benchmarks"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    fn = getattr(mod, "scipy_seconds_per_sim_second", None)
-    if fn is None:
-        return {"skipped": "benchmarks/bench_numpy.py has no scipy_seconds_per_sim_second"}
-    s = fn(horizon=horizon, method="Radau", n=n_samples)
-    return {"seconds_per_simulated_second": s, "horizon_s": horizon, "samples": n_samples}
+    from bench_numpy import scipy_case
+
+    r = scipy_case({"horizon": horizon, "full_horizon": 600.0, "methods": ["Radau", "RK45"]})
+    if "skipped" in r:
+        return r
+    by = {m["method"]: m for m in r["methods"]}
+    return {"seconds_per_simulated_second": by["Radau"]["full_horizon_s_per_traj"] / 600.0,
+            "rk45_seconds_per_simulated_second": by["RK45"]["full_horizon_s_per_traj"] / 600.0,
+            "horizon_s": horizon, "samples": 1, "detail": r}
 
 
 def plot_eval(res: dict, path: Path) -> None:
@@ -158,10 +157,13 @@ def write_report(out: Path, res: dict, n: int) -> None:
     if "scipy" in res and "seconds_per_simulated_second" in res["scipy"]:
         s = res["scipy"]
         per = s["seconds_per_simulated_second"] * 600.0
+        rk = s["rk45_seconds_per_simulated_second"] * 600.0
         L += ["## Speed against a SciPy loop", "",
-              f"SciPy `solve_ivp` (Radau) per control period on the NumPy port of the plant: "
-              f"{per:.0f} s per 600 s sample (measured on {s['samples']} samples x "
-              f"{s['horizon_s']:g} s, extrapolated), so {per * 4096 / 3600:.1f} h for 4096 samples.", ""]  # fmt: skip
+              f"SciPy `solve_ivp` per control period on the NumPy port of the plant "
+              f"(`benchmarks/bench_numpy.py`), measured on {s['horizon_s']:g} s of one sample and "
+              f"extrapolated: Radau {per:.0f} s and RK45 {rk:.0f} s per 600 s sample, so "
+              f"{per * 4096 / 3600:.0f} h (Radau) and {rk * 4096 / 3600:.0f} h (RK45) for 4096 "
+              "samples, against the jaxcool sweep times in the table above.", ""]  # fmt: skip
     (out / "report.md").write_text("\n".join(L) + "\n")
 
 

@@ -168,7 +168,8 @@ def heldout(tuned: dict) -> dict:
         for lab, g in (("untuned defaults", init), ("tuned on paper-test2", best)):
             m = jc.metrics(jc.simulate(plant, ctrl, p, g, sc, jax.random.PRNGKey(77)))
             rows.append({"scenario": scn, "gains": lab, **{k: float(m[k]) for k in (
-                "eta_ess_K", "rms_error_settled_K", "p_sys_W", "saturation_fraction")}})
+                "eta_ess_K", "rms_error_settled_K", "p_sys_W", "p_pump_W", "p_fan_W",
+                "saturation_fraction")}})
             print("  heldout", rows[-1], flush=True)
     return {"rows": rows, "key": "PRNGKey(77)"}
 
@@ -334,7 +335,7 @@ def write_report(out: Path, res: dict) -> None:
     if "pareto" in res:
         L += ["## Tracking-power trade-off", "",
               "`jaxcool pareto --config tuning/pareto-paper-test2.toml`: each lambda tuned from the "
-              "defaults, all lambdas of a controller in one vmapped batch, on the same cost.", "",
+              "defaults, every start of the config for every lambda in one vmapped batch (each lambda keeps its best start), on the same cost.", "",
               "| controller | point | lambda | |eta_ess| [K] | P_sys [W] | dominated |",
               "|---|---|---|---|---|---|"]  # fmt: skip
         for r in res["pareto"]["rows"]:
@@ -345,11 +346,12 @@ def write_report(out: Path, res: dict) -> None:
     if "heldout" in res:
         L += ["## Held-out scenarios", "",
               "Gains tuned on paper-test2 only, evaluated with noise key 77.", "",
-              "| scenario | gains | |eta_ess| [K] | RMS settled [K] | P_sys [W] | saturated |",
-              "|---|---|---|---|---|---|"]  # fmt: skip
+              "| scenario | gains | |eta_ess| [K] | RMS settled [K] | P_sys [W] | pump [W] | fan [W] | saturated |",
+              "|---|---|---|---|---|---|---|---|"]  # fmt: skip
         for r in res["heldout"]["rows"]:
             L.append(f"| {r['scenario']} | {r['gains']} | {_f(r['eta_ess_K'])} | "
                      f"{_f(r['rms_error_settled_K'])} | {_f(r['p_sys_W'], 1)} | "
+                     f"{_f(r['p_pump_W'], 1)} | {_f(r['p_fan_W'], 1)} | "
                      f"{100 * r['saturation_fraction']:.1f} % |")  # fmt: skip
         L.append("")
     if "dfree" in res:

@@ -118,7 +118,7 @@ def test_resume_equals_uninterrupted_run(tmp_path):
     # the tuned gains are better than the initial ones on the tuning cost
     assert full["J"] < full["J_initial"]
     # a checkpoint from another config is refused with the differing field named
-    other = dataclasses.replace(cfg, learning_rate=0.3)
+    other = dataclasses.replace(cfg, learning_rate=0.2)
     with pytest.raises(ValueError, match="learning_rate"):
         run_tune(other, tmp_path / "b", resume=True, progress=False, plots=False)
 

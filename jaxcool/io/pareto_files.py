@@ -1,6 +1,12 @@
 """``jaxcool pareto``: tune each controller for a batch of power weights lambda and write the
 front of |eta_ess| against P_sys (front.csv, front.png), with the paper's Table 3 points and the
-untuned defaults on the same plot."""
+untuned defaults on the same plot.
+
+Every start of a tuning config (``gains.initial`` and each ``[[gains.starts]]``) is tuned for
+every lambda, all in one vmapped batch, and each lambda's point is its best start (lowest J):
+the cost has more than one basin (from the backstepping defaults, descent lowers K_e toward a
+~1 K optimum; from K_e = 12000 W/K it raises K_e toward ~0.2 K), so one start per lambda would
+trace the front of whichever basin it starts in."""
 
 from __future__ import annotations
 
@@ -40,7 +46,7 @@ def load_pareto_config(path: str | Path) -> dict[str, Any]:
     for c in cfgs:
         p = Path(c) if Path(c).is_absolute() else Path(path).parent / c
         cfg = load_config(p)
-        cfg = dataclasses.replace(cfg, starts=(), iterations=it or cfg.iterations)
+        cfg = dataclasses.replace(cfg, iterations=it or cfg.iterations)
         tune_cfgs.append(cfg)
     return {"configs": tune_cfgs, "lambdas": tuple(float(x) for x in lams)}
 
@@ -57,15 +63,16 @@ def run_pareto(path: str | Path, out: Path, resume: bool = False, progress: bool
         sub = out / cfg.controller
         summary = run_tune(cfg, sub, resume=resume, progress=progress, lambdas=spec["lambdas"])
         scen = cfg.scenarios[0].name
-        first = summary["runs"][0]
+        first = summary["runs"][0]  # start 0 = gains.initial (the defaults unless set)
         m0 = first["initial_metrics"][scen]
         rows.append({"controller": cfg.controller, "kind": "untuned", "lambda": "",
                      "eta_ess_K": m0["eta_ess_K"], "p_sys_W": m0["p_sys_W"],
                      "rms_error_settled_K": m0["rms_error_settled_K"], "J": ""})  # fmt: skip
-        for r in summary["runs"]:
+        for lam in spec["lambdas"]:
+            r = min((x for x in summary["runs"] if x["lambda"] == lam), key=lambda x: x["J"])
             m = r["metrics"][scen]
             rows.append({"controller": cfg.controller, "kind": "tuned", "lambda": r["lambda"],
-                         "eta_ess_K": m["eta_ess_K"], "p_sys_W": m["p_sys_W"],
+                         "start": r["start"], "eta_ess_K": m["eta_ess_K"], "p_sys_W": m["p_sys_W"],
                          "rms_error_settled_K": m["rms_error_settled_K"], "J": r["J"],
                          **{f"gain_{k}": v for k, v in r["gains"].items()}})  # fmt: skip
     for c, (e, p) in TABLE3.items():

@@ -58,13 +58,16 @@ def plot_tuned_vs_initial(setup: Any, theta_init: Any, theta_tuned: Any, path: P
             t = np.asarray(tr.t)
             ax[0, i].plot(t, np.asarray(tr.T_e), style, label=f"$T_e$ {lab}")
             P = np.asarray(hydraulic_power(setup.problem.plant, tr, p))
-            ax[1, i].plot(t, P, style, lw=0.8, label=lab)
+            # the instantaneous power swings by +-500 W with the sensor noise; show a 5 s mean
+            w = max(1, min(len(P), int(round(5.0 / tr.save_dt))))
+            ax[1, i].plot(t[w - 1:], np.convolve(P, np.ones(w) / w, "valid"), style, lw=1,
+                          label=lab)  # fmt: skip
         ax[0, i].plot(t, np.asarray(tr.T_ed), "k:", lw=1, label="$T_{ed}$")
         ax[0, i].axvline(float(sc.settle), color="grey", lw=0.5)
         ax[0, i].set_title(setup.scenario_names[i], fontsize=9)
         ax[0, i].set_ylabel("temperature [K]")
         ax[0, i].legend(fontsize=7)
-        ax[1, i].set_ylabel("hydraulic power [W]")
+        ax[1, i].set_ylabel("hydraulic power, 5 s mean [W]")
         ax[1, i].set_xlabel("time [s]")
         ax[1, i].legend(fontsize=7)
     fig.tight_layout()

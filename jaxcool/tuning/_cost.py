@@ -73,8 +73,8 @@ def cost_and_metrics(traj: Any, w: CostWeights) -> tuple[Any, dict[str, Any]]:
     m = metrics(traj)
     t = cost_terms(traj, w)
     aux = dict(t)
-    for k in ("eta_ess_K", "rms_error_settled_K", "soft_peak_K", "p_sys_W",
-              "saturation_fraction", "guard_fraction"):  # fmt: skip
+    for k in ("eta_ess_K", "rms_error_settled_K", "soft_peak_K", "p_sys_W", "p_pump_W",
+              "p_fan_W", "saturation_fraction", "guard_fraction"):  # fmt: skip
         aux[k] = m[k]
     aux["finite"] = jnp.asarray(traj.first_nonfinite < 0)
     return sum(t[k] for k in TERMS), aux
