@@ -177,6 +177,8 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=10)
     ap.add_argument("--lr", type=float, default=0.05)
     ap.add_argument("--steps", default="robust,eval,scipy")
+    ap.add_argument("--sets", default="untuned,nominal-tuned,robust-tuned",
+                    help="gain sets of the evaluation batch")
     ap.add_argument("--fresh", action="store_true")
     a = ap.parse_args()
     out, runs = Path(a.out), Path(a.runs)
@@ -195,6 +197,7 @@ def main() -> None:
         sets = {"untuned": {}, "nominal-tuned": nominal["gains"]}
         if "robust" in res:
             sets["robust-tuned"] = res["robust"]["summary"]["gains"]
+        sets = {k: v for k, v in sets.items() if k in a.sets.split(",")}
         res["eval"] = cached(runs, f"eval-{a.n_eval}", a.fresh,
                              lambda: evaluate(runs, sets, a.n_eval, out))  # fmt: skip
         write_report(out, res, a.n_eval)
