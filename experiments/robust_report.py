@@ -109,6 +109,8 @@ def plot_eval(res: dict, path: Path) -> None:
 
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     for name, r in res.items():
+        if not isinstance(r, dict):
+            continue
         ok = ~np.asarray(r["failed"], bool)
         ax[0].hist(np.asarray(r["eta"])[ok], bins=40, histtype="step", label=name)
         ax[1].hist(np.asarray(r["p_sys"])[ok], bins=40, histtype="step", label=name)
@@ -139,12 +141,14 @@ def write_report(out: Path, res: dict, n: int) -> None:
                                      if k in r["summary"]["tuned"]) + ".", ""]  # fmt: skip
     if "eval" in res:
         L += [f"## Independent batch: {n} samples, seed {EVAL_SEED}", "",
-              "| gains | mean |eta_ess| [K] | p95 [K] | worst [K] | mean P_sys [W] | p95 P_sys [W] | failed | sweep time |",
-              "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+              "| gains | mean |eta_ess| [K] | p50 [K] | p95 [K] | worst [K] | mean P_sys [W] | p95 P_sys [W] | failed | sweep time |",
+              "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
         for name, r in res["eval"].items():
+            if not isinstance(r, dict):  # the cache's step_wall_s
+                continue
             s = r["summary"]
             e, p = s["eta_ess_K"], s["p_sys_W"]
-            L.append(f"| {name} | {e['mean']:.3f} | {e['p95']:.3f} | {e['worst']:.3f} | "
+            L.append(f"| {name} | {e['mean']:.3f} | {e['p50']:.3f} | {e['p95']:.3f} | {e['worst']:.3f} | "
                      f"{p['mean']:.1f} | {p['p95']:.1f} | {s['n_failed']} | "
                      f"{r['info']['run_s']:.0f} s + {r['info']['compile_s']:.0f} s compile |")  # fmt: skip
         if "nominal-tuned" in res["eval"] and "robust-tuned" in res["eval"]:
@@ -153,6 +157,18 @@ def write_report(out: Path, res: dict, n: int) -> None:
             de = b["eta_ess_K"]["p95"] - a["eta_ess_K"]["p95"]
             L += ["", f"Robust vs nominal tuning: p95 |eta_ess| {de:+.3f} K, mean P_sys "
                   f"{dp:+.1f} % (the issue asks for a lower p95 at no more than +10 %).", ""]  # fmt: skip
+            sp = a["spearman_eta_ess"]
+            top = sorted((k for k in sp if sp[k] is not None), key=lambda k: -abs(sp[k]))[:3]
+            L += ["What drives the tail (Spearman rank correlation with |eta_ess|, nominal-tuned): "
+                  + ", ".join(f"{k} {sp[k]:+.2f}" for k in top) + ". The hot-ambient samples are "
+                  "beyond the fan's capacity whatever the gains (with the default gains paper-test2 "
+                  "has |eta_ess| = 1.41 K at 300 K ambient and 12.9 K at 315 K, the fan pinned at "
+                  "200 rad/s), so the CVaR's gradient is small (|grad| 0.003-0.03 against 0.1-0.6 "
+                  "nominally) and robust tuning has little to move.", ""]  # fmt: skip
+            per = res["eval"]["nominal-tuned"]["info"]["run_s"] / n
+            L += [f"Sweep speed here: {per:.2f} s per 600 s sample at batch {n} with two to three "
+                  f"other jobs on the 2 cores, i.e. {per * 4096 / 3600:.1f} h for 4096 samples "
+                  "(the benchmark's quieter figure: 41.9 min, `benchmarks/results/bench.json`).", ""]  # fmt: skip
         L += ["![distributions](eval_distributions.png)", ""]
     if "scipy" in res and "seconds_per_simulated_second" in res["scipy"]:
         s = res["scipy"]
@@ -200,6 +216,7 @@ def main() -> None:
         sets = {k: v for k, v in sets.items() if k in a.sets.split(",")}
         res["eval"] = cached(runs, f"eval-{a.n_eval}", a.fresh,
                              lambda: evaluate(runs, sets, a.n_eval, out))  # fmt: skip
+        plot_eval(res["eval"], out / "eval_distributions.png")
         write_report(out, res, a.n_eval)
     if "scipy" in steps:
         print("== scipy", flush=True)
@@ -207,7 +224,7 @@ def main() -> None:
     write_report(out, res, a.n_eval)
     write_json(out / "results.json", {k: v for k, v in res.items() if k != "eval"} |
                {"eval": {k: {kk: vv for kk, vv in v.items() if kk not in ("eta", "p_sys", "failed")}
-                         for k, v in res.get("eval", {}).items()}})  # fmt: skip
+                         for k, v in res.get("eval", {}).items() if isinstance(v, dict)}})  # fmt: skip
     print(f"report in {out / 'report.md'}")
 
 
