@@ -359,7 +359,7 @@ def test_b5_b4_expansions(case_states):
     rng = np.random.default_rng(2)
     unk = rng.normal(size=5)
     Qin, Qo, _, _, Tdd = unk
-    Ke, Kr, Ce, Cr, M1, M2 = K.K_e, K.K_r, P.C_e, P.C_r, P.M1, P.M2
+    Ke, Ce, Cr, M1, M2 = K.K_e, P.C_e, P.C_r, P.M1, P.M2
     M, Pj = M1 * P.omega_po, P.pump.J / P.pump.x_m
     for case in CASES:
         sc = case_states["normalized"][case]
