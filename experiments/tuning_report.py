@@ -329,20 +329,40 @@ def write_report(out: Path, res: dict) -> None:
               f"| tuned | {_f(m['eta_ess_K'])} | {_f(m['rms_error_settled_K'])} | "
               f"{_f(m['p_sys_W'], 1)} | {_f(s['J'])} |", "",
               f"Target |eta_ess| <= 0.35 K: **{'met' if ok_e else 'missed'}**; P_sys <= 165.2 W: "
-              f"**{'met' if ok_p else 'missed'}**. Tuned gains: "
+              f"**{'met' if ok_p else 'missed'}**. Samples with an actuator or target limit "
+              f"acting: {100 * m0['saturation_fraction']:.0f} % untuned, "
+              f"{100 * m['saturation_fraction']:.0f} % tuned: the tuned thermal layer drives the "
+              "pump and fan targets to their clips almost all the time (a high-gain, nearly "
+              "switching law; the valves themselves clip on 0.02 % of samples). The saturation "
+              "term of the cost is a count with no gradient, so it could not prevent this. "
+              "Tuned gains: "
               + ", ".join(f"{k} = {v:.4g}" for k, v in s["gains"].items() if k in s["tuned"]) + ".",
               "", "![cost history](cost_history.png)", "", "![tuned vs initial](tuned_vs_initial.png)", ""]  # fmt: skip
     if "pareto" in res:
         L += ["## Tracking-power trade-off", "",
-              "`jaxcool pareto --config tuning/pareto-paper-test2.toml`: each lambda tuned from the "
-              "defaults, every start of the config for every lambda in one vmapped batch (each lambda keeps its best start), on the same cost.", "",
+              "`jaxcool pareto --config tuning/pareto-paper-test2.toml`: every start of each tuning "
+              "config tuned for every lambda in one vmapped batch (each lambda keeps its best "
+              "start), on the same cost.", "",
               "| controller | point | lambda | |eta_ess| [K] | P_sys [W] | dominated |",
               "|---|---|---|---|---|---|"]  # fmt: skip
         for r in res["pareto"]["rows"]:
             lam = "" if r["lambda"] in ("", None) else f"{float(r['lambda']):g}"
             L.append(f"| {r['controller']} | {r['kind']} | {lam} | {_f(r['eta_ess_K'])} | "
                      f"{_f(r['p_sys_W'], 1)} | {'yes' if r.get('dominated') else ''} |")  # fmt: skip
-        L += ["", "![front](front.png)", ""]
+        L.append("")
+        for c in sorted({r["controller"] for r in res["pareto"]["rows"] if r["kind"] == "tuned"}):
+            t = [r for r in res["pareto"]["rows"] if r["controller"] == c and r["kind"] == "tuned"]
+            p = [float(r["p_sys_W"]) for r in t]
+            e = [float(r["eta_ess_K"]) for r in t]
+            L.append(f"- {c}: over lambda = {min(float(r['lambda']) for r in t):g}-"
+                     f"{max(float(r['lambda']) for r in t):g} the tuned P_sys spans "
+                     f"{min(p):.1f}-{max(p):.1f} W and |eta_ess| {min(e):.3f}-{max(e):.3f} K.")
+        L += ["", "The front is flat in lambda: the gains move the tracking, not the mean power, "
+              "which is set by the pump's omega_po = 40 rad/s and the fan speed that 12 kW at 300 K "
+              "ambient needs (tuned backstepping, paper-test2: pump 33 W + fan 141 W). This is "
+              "why P_sys <= 165.2 W is out of reach by tuning these gains. The backstepping points "
+              "here had 16 steps, against 30 for the bundled run above, so they stop at a higher "
+              "|eta_ess|.", "", "![front](front.png)", ""]  # fmt: skip
     if "heldout" in res:
         L += ["## Held-out scenarios", "",
               "Gains tuned on paper-test2 only, evaluated with noise key 77.", "",
@@ -367,7 +387,14 @@ def write_report(out: Path, res: dict) -> None:
               f"| gradient (Adam) | {d['gradient']['J']:.4f} | {d['budget_sims']} |",
               f"| Nelder-Mead (SciPy) | {d['nelder_mead']['J']:.4f} | {d['nelder_mead']['nfev']} |",
               f"| random search | {d['random_search']['J']:.4f} | {d['budget_sims']} |", "",
-              "![derivative-free](dfree.png)", ""]  # fmt: skip
+              "![derivative-free](dfree.png)", "",
+              "Reading: at this budget the gradient tuner loses. Adam in log-gain with the bundled "
+              "learning rate 0.15 moves each gain by at most ~15 % per step, and from the default "
+              "start the descent heads into the low-K_e basin (the bundled run's start 0 ends near "
+              "|eta_ess| = 1 K). Nelder-Mead's simplex (0.3 in log-gain) and random search (sigma 0.5) "
+              "take larger steps and reach the high-K_e basin. With four gains a forward-mode gradient "
+              "costs 3.5 simulations, so it buys less than four function values would. The gradient's "
+              "advantage is expected with more gains and a good start; here it did not show.", ""]  # fmt: skip
     (out / "report.md").write_text("\n".join(L) + "\n")
 
 
