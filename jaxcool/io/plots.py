@@ -12,6 +12,16 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+def save_figure(fig: Any, out: Path, name: str, title: str, paths: list[Path]) -> None:
+    """Title, lay out, write ``out/name`` (PNG, 110 dpi), close, and record the path."""
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    p = out / name
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    paths.append(p)
+
+
 def plot_run(arrays: dict[str, np.ndarray], hyd_power: np.ndarray | None, out: Path,
              title: str) -> list[Path]:  # fmt: skip
     """Temperatures with reference, pump and fan speeds, valve openings, hydraulic power."""
@@ -19,12 +29,7 @@ def plot_run(arrays: dict[str, np.ndarray], hyd_power: np.ndarray | None, out: P
     paths = []
 
     def save(fig: Any, name: str) -> None:
-        fig.suptitle(title, fontsize=10)
-        fig.tight_layout()
-        p = out / name
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths.append(p)
+        save_figure(fig, out, name, title, paths)
 
     fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     ax[0].plot(t, arrays["T_e_K"], label="$T_e$")

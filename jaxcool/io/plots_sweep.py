@@ -12,17 +12,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .plots import save_figure  # noqa: E402
+
 _LABELS = {"eta_ess_K": r"$|\eta_{ess}|$ [K]", "rms_error_settled_K": "settled RMS error [K]",
            "p_sys_W": "$P_{sys}$ [W]"}  # fmt: skip
-
-
-def _save(fig: Any, out: Path, name: str, title: str, paths: list[Path]) -> None:
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    p = out / name
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
 
 
 def plot_sweep(result: Any, summary: dict[str, Any], env: dict[str, Any], out: Path,
@@ -45,7 +38,7 @@ def plot_sweep(result: Any, summary: dict[str, Any], env: dict[str, Any], out: P
             ax.legend(fontsize=8)
         ax.set_xlabel(label)
     axes[0].set_ylabel("samples")
-    _save(fig, out, "histograms.png", title + note, paths)
+    save_figure(fig, out, "histograms.png", title + note, paths)
 
     fig, ax = plt.subplots(figsize=(8, 4))
     t = env["t_s"]
@@ -58,7 +51,7 @@ def plot_sweep(result: Any, summary: dict[str, Any], env: dict[str, Any], out: P
     ax.set_xlabel("time [s]")
     ax.set_ylabel("$T_e$ [K]")
     ax.legend(fontsize=8, ncol=3)
-    _save(fig, out, "envelope.png", title + note, paths)
+    save_figure(fig, out, "envelope.png", title + note, paths)
 
     rho = summary["spearman_eta_ess"]
     names = sorted(rho, key=lambda k: -abs(rho[k]) if np.isfinite(rho[k]) else 0.0)
@@ -86,5 +79,5 @@ def plot_sweep(result: Any, summary: dict[str, Any], env: dict[str, Any], out: P
         axes[0, 1].axvline(0, color="k", lw=0.8)
         axes[0, 1].set_xlabel(f"d {sens['metric']} per 1 std of the quantity "
                               f"({len(sens['index'])} worst samples)")  # fmt: skip
-    _save(fig, out, "drivers.png", title, paths)
+    save_figure(fig, out, "drivers.png", title, paths)
     return paths
