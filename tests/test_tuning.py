@@ -230,3 +230,37 @@ def test_cli_robust_tune_over_monte_carlo_batches(tmp_path, capsys):
     assert main(["tune", "--config", str(cfgfile), "--robust", str(tmp_path / "r.toml"),
                  "--out", str(out)]) == 2
     assert "risk.measure" in capsys.readouterr().err
+
+
+def test_objective_is_weighted_mean_over_scenarios_and_keys():
+    """Two scenarios with weights 3:1 and two noise keys: J is the weighted mean over the
+    scenarios of each scenario's mean over the keys (the same keys for every scenario)."""
+    ctrl = jc.get_controller("pid")
+    base = jc.get_scenario("paper-test2")
+    a = dataclasses.replace(base, duration=0.5, settle=0.1)
+    b = dataclasses.replace(jc.get_scenario("paper-fig3"), duration=0.3, settle=0.1)
+    w = CostWeights(rms=1.0, peak=0.5, power=0.5)
+    key = jax.random.PRNGKey(4)
+
+    def prob(keys):
+        return Problem(plant=jc.get_plant("hydraulic"), controller=ctrl,
+                       sim=jc.SimConfig(save_every=10), tune=("K_P",), noise_keys=keys)
+
+    def J(problem, scenarios, weights, k):
+        data = Data(params=jc.bench(), scenarios=scenarios,
+                    scenario_weights=jnp.asarray(weights), base_gains=ctrl.default_gains())
+        th = problem.theta(data.base_gains)
+        return float(objective(problem, th, w, k, data)[0])
+
+    both = J(prob(2), (a, b), [0.75, 0.25], key)
+    from jaxcool.tuning import cost_and_metrics
+    from jaxcool.tuning._problem import scenario_params
+
+    def direct(s, k):
+        tr = jc.simulate(jc.get_plant("hydraulic"), ctrl, scenario_params(jc.bench(), s),
+                         ctrl.default_gains(), s, k, jc.SimConfig(save_every=10))
+        return float(cost_and_metrics(tr, w)[0])
+
+    keys = jax.random.split(key, 2)
+    per = {s.name: np.mean([direct(s, k) for k in keys]) for s in (a, b)}
+    assert both == pytest.approx(0.75 * per["paper-test2"] + 0.25 * per["paper-fig3"], rel=1e-12)
