@@ -149,7 +149,8 @@ def simulate(
     - ``key``: PRNG key for the sensor noise; sample k uses ``fold_in(key, k)``.
     - ``config``: a static ``SimConfig``.
     - ``noise_scale``: a dynamic factor on ``config.noise_sigma`` (a Monte Carlo sample's
-      sensor quality; vmappable, no recompilation).
+      sensor quality; vmappable). New values do not recompile, but a Python float and an
+      array are different input types to ``jit``: pass arrays of the run's dtype throughout.
 
     **Returns:** a ``Trajectory``; ``jaxcool.metrics(traj)`` gives the metrics.
 
