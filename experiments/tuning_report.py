@@ -333,7 +333,7 @@ def write_report(out: Path, res: dict) -> None:
               f"acting: {100 * m0['saturation_fraction']:.0f} % untuned, "
               f"{100 * m['saturation_fraction']:.0f} % tuned: the tuned thermal layer drives the "
               "pump and fan targets to their clips almost all the time (a high-gain, nearly "
-              "switching law; the valves themselves clip on 0.02 % of samples). The saturation "
+              "switching law). The saturation "
               "term of the cost is a count with no gradient, so it could not prevent this. "
               "Tuned gains: "
               + ", ".join(f"{k} = {v:.4g}" for k, v in s["gains"].items() if k in s["tuned"]) + ".",
