@@ -324,13 +324,14 @@ def write_report(out: Path, res: dict) -> None:
               f"compilation: {t['first_step_s']:.0f} s); target under 5 min.", "",
               "| | |eta_ess| [K] | RMS settled [K] | P_sys [W] | J |", "|---|---|---|---|---|",
               "| paper, Table 3 | 0.7 | — | 165.2 | — |",
-              f"| untuned defaults | {_f(m0['eta_ess_K'])} | {_f(m0['rms_error_settled_K'])} | "
+              f"| start of the best run ({_start(s)}) | {_f(m0['eta_ess_K'])} | "
+              f"{_f(m0['rms_error_settled_K'])} | "
               f"{_f(m0['p_sys_W'], 1)} | {_f(s['J_initial'])} |",
               f"| tuned | {_f(m['eta_ess_K'])} | {_f(m['rms_error_settled_K'])} | "
               f"{_f(m['p_sys_W'], 1)} | {_f(s['J'])} |", "",
               f"Target |eta_ess| <= 0.35 K: **{'met' if ok_e else 'missed'}**; P_sys <= 165.2 W: "
               f"**{'met' if ok_p else 'missed'}**. Samples with an actuator or target limit "
-              f"acting: {100 * m0['saturation_fraction']:.0f} % untuned, "
+              f"acting: {100 * m0['saturation_fraction']:.0f} % at the start, "
               f"{100 * m['saturation_fraction']:.0f} % tuned: the tuned thermal layer drives the "
               "pump and fan targets to their clips almost all the time (a high-gain, nearly "
               "switching law). The saturation "
@@ -396,6 +397,12 @@ def write_report(out: Path, res: dict) -> None:
               "costs 3.5 simulations, so it buys less than four function values would. The gradient's "
               "advantage is expected with more gains and a good start; here it did not show.", ""]  # fmt: skip
     (out / "report.md").write_text("\n".join(L) + "\n")
+
+
+def _start(s: dict) -> str:
+    """The tuned gains' initial values of the best run, e.g. 'K_e = 12000, K_r = 12000, ...'."""
+    g = s["runs"][s["best_run"]]["initial_gains"]
+    return ", ".join(f"{k} = {g[k]:.4g}" for k in s["tuned"])
 
 
 def _e(x: float | None) -> str:
