@@ -204,9 +204,9 @@ def dfree(budget_iters: int = 15) -> dict:
     # gradient: the tuner's optimiser, a fixed key (the same objective the others see)
     import optax
 
-    from jaxcool.tuning._optimize import make_optimizer
+    from jaxcool.tuning._optimize import OptimizerSpec, make_optimizer
 
-    opt = make_optimizer(cfg)
+    opt = make_optimizer(OptimizerSpec.of(cfg))
     st = opt.init(th0)
     th = th0
     g_curve, t0 = [], time.perf_counter()

@@ -10,6 +10,7 @@ a run resumed from a checkpoint draws the same noise as an uninterrupted one.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any
 
@@ -22,29 +23,47 @@ from ._config import TuneConfig
 from ._problem import Data, Problem, value_and_grad
 
 
-def make_schedule(cfg: TuneConfig) -> Any:
-    """The learning-rate schedule of ``cfg`` (a function of the update count)."""
-    lr, n = cfg.learning_rate, cfg.iterations
-    if cfg.schedule == "constant":
+@dataclasses.dataclass(frozen=True)
+class OptimizerSpec:
+    """The optimiser settings of a config, hashable (one compiled step per distinct spec)."""
+
+    name: str
+    learning_rate: float
+    schedule: str
+    iterations: int  # 0 for a constant schedule, which does not depend on it
+    clip_norm: float | None
+    options: tuple  # sorted (keyword, value) pairs of the optax optimiser
+
+    @classmethod
+    def of(cls, cfg: TuneConfig) -> OptimizerSpec:
+        its = 0 if cfg.schedule == "constant" else cfg.iterations
+        return cls(cfg.optimizer, cfg.learning_rate, cfg.schedule, its, cfg.clip_norm,
+                   tuple(sorted((k, tuple(v) if isinstance(v, list) else v)
+                                for k, v in cfg.optimizer_options.items())))  # fmt: skip
+
+
+def make_schedule(spec: OptimizerSpec) -> Any:
+    """The learning-rate schedule of ``spec`` (a function of the update count)."""
+    lr, n = spec.learning_rate, spec.iterations
+    if spec.schedule == "constant":
         return optax.constant_schedule(lr)
-    if cfg.schedule == "cosine":
+    if spec.schedule == "cosine":
         return optax.cosine_decay_schedule(lr, decay_steps=n, alpha=0.1)
-    if cfg.schedule == "exponential":
+    if spec.schedule == "exponential":
         return optax.exponential_decay(lr, transition_steps=n, decay_rate=0.1)
     warm = max(1, n // 10)
     return optax.warmup_cosine_decay_schedule(0.1 * lr, lr, warm, max(n, warm + 1), 0.1 * lr)
 
 
-def make_optimizer(cfg: TuneConfig) -> optax.GradientTransformation:
+def make_optimizer(spec: OptimizerSpec) -> optax.GradientTransformation:
     """``clip_by_global_norm`` (if set) then ``optax.<name>(schedule, **options)``."""
     try:
-        opt = getattr(optax, cfg.optimizer)(learning_rate=make_schedule(cfg),
-                                            **cfg.optimizer_options)  # fmt: skip
+        opt = getattr(optax, spec.name)(learning_rate=make_schedule(spec), **dict(spec.options))
     except TypeError as e:
-        raise ValueError(f"optimizer.options {cfg.optimizer_options!r} for optax.{cfg.optimizer}: "
+        raise ValueError(f"optimizer.options {dict(spec.options)!r} for optax.{spec.name}: "
                          f"{e}") from None  # fmt: skip
-    if cfg.clip_norm is not None:
-        return optax.chain(optax.clip_by_global_norm(cfg.clip_norm), opt)
+    if spec.clip_norm is not None:
+        return optax.chain(optax.clip_by_global_norm(spec.clip_norm), opt)
     return opt
 
 

@@ -21,7 +21,15 @@ import numpy as np
 from .._simulate import PAPER_NOISE_SIGMA, SimConfig
 from ._config import TuneConfig
 from ._cost import TERMS, CostWeights
-from ._optimize import TuneState, evaluate, init_state, make_optimizer, make_step
+from ._optimize import (
+    OptimizerSpec,
+    TuneState,
+    evaluate,
+    init_state,
+    make_optimizer,
+    make_schedule,
+    make_step,
+)
 from ._problem import Data, Problem
 
 
@@ -126,7 +134,7 @@ def build(cfg: TuneConfig, lambdas: tuple[float, ...] | None = None, params: Any
                           power=jnp.asarray([r["lambda"] for r in runs], dtype),
                           saturation=full(c["saturation"]), guard=full(c["guard"]),
                           e_ref=full(c["e_ref_K"]), P_ref=full(c["P_ref_W"]))  # fmt: skip
-    opt, step = _optimizer_and_step(problem, _optimizer_key(cfg), problem.mode(cfg.gradient))
+    opt, step = _optimizer_and_step(problem, OptimizerSpec.of(cfg), problem.mode(cfg.gradient))
     mode = problem.mode(cfg.gradient)
     return Setup(cfg=cfg, problem=problem, data=data, weights=weights, theta0=theta0,
                  runs=tuple(runs), mode=mode, seed_key=jax.random.PRNGKey(cfg.seed),
@@ -134,29 +142,12 @@ def build(cfg: TuneConfig, lambdas: tuple[float, ...] | None = None, params: Any
                  scenario_names=tuple(s.name for s in cfg.scenarios))  # fmt: skip
 
 
-def _optimizer_key(cfg: TuneConfig) -> tuple:
-    # a constant schedule does not depend on the number of iterations
-    its = 0 if cfg.schedule == "constant" else cfg.iterations
-    return (cfg.optimizer, cfg.learning_rate, cfg.schedule, its, cfg.clip_norm,
-            tuple(sorted((k, repr(v)) for k, v in cfg.optimizer_options.items())))  # fmt: skip
-
-
 @functools.lru_cache(maxsize=16)
-def _optimizer_and_step(problem: Problem, opt_key: tuple, mode: str) -> tuple[Any, Any]:
+def _optimizer_and_step(problem: Problem, spec: OptimizerSpec, mode: str) -> tuple[Any, Any]:
     """One optimiser and jitted step per (problem, optimiser settings, mode): building the same
     config twice in a process (a resume, the Pareto runs, tests) reuses the compiled step."""
-    name, lr, schedule, iterations, clip, options = opt_key
-    cfg = TuneConfig(controller="", scenarios=(), optimizer=name, learning_rate=lr,
-                     schedule=schedule, iterations=iterations, clip_norm=clip,
-                     optimizer_options={k: eval_literal(v) for k, v in options})  # fmt: skip
-    opt = make_optimizer(cfg)
+    opt = make_optimizer(spec)
     return opt, make_step(problem, opt, mode)
-
-
-def eval_literal(text: str) -> Any:
-    import ast
-
-    return ast.literal_eval(text)
 
 
 def initial_state(setup: Setup) -> TuneState:
@@ -238,9 +229,7 @@ def iterate(setup: Setup, state: TuneState, record: dict[str, Any], until: int,
 
 
 def make_schedule_fn(setup: Setup) -> Callable[[int], float]:
-    from ._optimize import make_schedule
-
-    s = make_schedule(setup.cfg)
+    s = make_schedule(OptimizerSpec.of(setup.cfg))
     return lambda i: float(s(i))
 
 
