@@ -138,6 +138,7 @@ def simulate(
     key: Any,
     config: SimConfig = SimConfig(),
     noise_scale: Any = 1.0,
+    controller_params: PlantParams | None = None,
 ) -> Trajectory:
     """Simulate the closed loop over ``scenario.duration``.
 
@@ -151,6 +152,10 @@ def simulate(
     - ``noise_scale``: a dynamic factor on ``config.noise_sigma`` (a Monte Carlo sample's
       sensor quality; vmappable). New values do not recompile, but a Python float and an
       array are different input types to ``jit``: pass arrays of the run's dtype throughout.
+    - ``controller_params``: the plant model the controller was designed with, when the real
+      plant (``params``) differs from it: a Monte Carlo sample of the bench controlled by gains
+      and a law that only know the nominal model (``jaxcool.sweep`` does this). Default: the
+      controller knows ``params`` exactly.
 
     **Returns:** a ``Trajectory``; ``jaxcool.metrics(traj)`` gives the metrics.
 
@@ -161,6 +166,7 @@ def simulate(
     """
     dtype = _dtype_of(params)
     params = cast(params, dtype)
+    model = params if controller_params is None else cast(controller_params, dtype)
     gains = cast(gains, dtype)
     scenario = cast(scenario, dtype)
     Ts = jnp.asarray(config.control_dt, dtype)
@@ -184,7 +190,7 @@ def simulate(
         meas = plant.measure(state, params, dist)
         if config.noise:
             meas = _noisy(meas, key, k, config.noise_sigma * noise_scale, dtype)
-        cmd, cstate_new, info = controller(t_k, meas, Reference(T_ed=T_ed), cstate, params, gains)
+        cmd, cstate_new, info = controller(t_k, meas, Reference(T_ed=T_ed), cstate, model, gains)
         X_p, sat_p = clip_opening(cmd.X_p)
         X_f, sat_f = clip_opening(cmd.X_f)
         applied = Command(X_p=X_p, X_f=X_f)
@@ -226,7 +232,7 @@ def simulate(
 
     state0 = plant.init_state(params, scenario.init, dtype)
     z = jnp.zeros((), dtype)
-    carry0 = (state0, Flows(z, z, z, z), controller.init_state(params, gains, dtype),
+    carry0 = (state0, Flows(z, z, z, z), controller.init_state(model, gains, dtype),
               init_accumulator(dtype), jnp.asarray(-1, jnp.int32))  # fmt: skip
     carry, rec = jax.lax.scan(block, carry0, jnp.arange(n_blocks))
     if rem:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -248,7 +249,27 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _one_host_device_per_core() -> None:
+    """Before JAX starts its backends: make one CPU device per core, unless XLA_FLAGS already
+    sets the count. XLA runs a vmapped batch on one CPU device on about one core, so the sweep
+    shards its samples over these devices (measured on 2 cores: 2.3x faster than one device;
+    README "Monte Carlo sweeps"). On a GPU machine the GPUs stay the default devices."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" in flags:
+        return
+    try:
+        from jax._src import xla_bridge
+
+        started = xla_bridge.backends_are_initialized()
+    except (ImportError, AttributeError):  # a JAX without this private hook: leave it alone
+        return
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    if not started and cores and cores > 1:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={cores}".strip()
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
+    _one_host_device_per_core()
     import jax
     import jax.numpy as jnp
 
@@ -306,12 +327,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     result = run_sweep(plant, controller, params_d, gains, scenario, spec, n,
                        jax.random.PRNGKey(seed), config, chunk=args.chunk, devices=devices,
                        progress=not args.no_progress, envelope_points=cfg["envelope_points"],
-                       grad_worst=args.grad_worst)  # fmt: skip
+                       grad_worst=args.grad_worst,
+                       controller_model=cfg["controller_model"])  # fmt: skip
     wall = time.perf_counter() - t0
     config_out = {
         "description": cfg["description"], "plant": plant.name, "controller": controller.name,
         "params_name": cfg["params"], "load": cfg["load"], "n": n, "seed": seed,
         "chunk": result.info["chunk"], "devices": len(devices), "noise": config.noise,
+        "controller_model": cfg["controller_model"],
         "sim": {k: v for k, v in dataclasses.asdict(config).items() if v is not None},
         "gains": to_python(dataclasses.asdict(gains)) if dataclasses.is_dataclass(gains) else {},
         "params": _params.to_dict(params), "scenario": scenario_to_dict(scenario),
@@ -384,7 +407,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--seed", type=int, help="seed of the samples and their noise (default 0)")
     sw.add_argument("--chunk", type=int, help="samples per batch (default: fit 1 GiB per device)")
     sw.add_argument("--devices", type=int, metavar="K",
-                    help="shard the samples over the first K local devices (default: all)")
+                    help="shard the samples over the first K local devices (default: all; "
+                         "on CPU one per core, unless XLA_FLAGS sets "
+                         "--xla_force_host_platform_device_count)")
     sw.add_argument("--uncertainty", metavar="FILE",
                     help="uncertainty spec TOML (default: the config's, else the bundled one)")
     sw.add_argument("--duration", type=float, help="override the scenario's duration [s]")

@@ -12,6 +12,11 @@ Determinism: sample i's values come from ``fold_in(key, i)`` (``uncertainty.samp
 sensor noise from ``noise_key(key, i)``, so a sample's result does not depend on N, the chunk
 size or the number of devices (tested: 4 host devices equal 1 to rounding).
 
+The controller knows the nominal model, not the sampled bench (``controller_model =
+"nominal"``): each sample's plant runs on its sampled parameters while the control law gets the
+nominal ones (``simulate(..., controller_params=...)``), so the sweep measures the effect of
+model error; ``"plant"`` hands the law each sample's exact parameters instead.
+
 Failed samples (``status['finite']`` false, or a non-finite metric: ``simulate`` freezes a run
 at its last finite state) are flagged in ``SweepResult.failed``, counted, and excluded from
 every statistic; they never stop the batch.
@@ -56,6 +61,8 @@ from .uncertainty import Samples, UncertaintySpec, _sample, apply, check_spec, t
 SUMMARY_METRICS = ("eta_ess_K", "rms_error_settled_K", "p_sys_W")
 #: Percentiles of the T_e envelope [%].
 ENVELOPE_PERCENTILES = (1.0, 5.0, 25.0, 50.0, 75.0, 95.0, 99.0)
+#: What the controller may know of a sampled plant (``run_sweep``'s ``controller_model``).
+CONTROLLER_MODELS = ("nominal", "plant")
 #: Default per-device memory budget for one chunk [bytes].
 DEFAULT_MEMORY_BUDGET = 1 << 30
 #: The ``fold_in`` datum of the sensor-noise stream of a sample (apart from every quantity's).
@@ -162,14 +169,17 @@ def _fetch(tree: Any) -> Any:
 
 
 def _batch(plant: Plant, controller: Controller, config: SimConfig, stride: int,
-           key_impl: str | None, params: PlantParams, scenario: Scenario, gains: Any,
-           key_data: Any, index: Any, noise_scale: Any) -> tuple[dict, dict, Any]:  # fmt: skip
-    """Simulate a batch of sampled (params, scenario, noise scale); returns metrics, status,
+           key_impl: str | None, matched: bool, params: PlantParams, scenario: Scenario,
+           gains: Any, key_data: Any, index: Any, noise_scale: Any,
+           model: PlantParams) -> tuple[dict, dict, Any]:  # fmt: skip
+    """Simulate a batch of sampled (params, scenario, noise scale) under a controller that knows
+    ``model`` (or, if ``matched``, each sample's own params); returns metrics, status,
     T_e[:, ::stride]."""
     key = key_data if key_impl is None else jax.random.wrap_key_data(key_data, impl=key_impl)
 
     def one(p: PlantParams, s: Scenario, i: Any, ns: Any) -> Any:
-        return simulate(plant, controller, p, gains, s, noise_key(key, i), config, noise_scale=ns)
+        return simulate(plant, controller, p, gains, s, noise_key(key, i), config, noise_scale=ns,
+                        controller_params=None if matched else model)  # fmt: skip
 
     traj = jax.vmap(one)(params, scenario, index, noise_scale)
     return metrics(traj), status(traj), traj.T_e[:, ::stride]
@@ -177,30 +187,41 @@ def _batch(plant: Plant, controller: Controller, config: SimConfig, stride: int,
 
 @functools.lru_cache(maxsize=16)
 def _runner(plant: Plant, controller: Controller, config: SimConfig, stride: int,
-            key_impl: str | None, devices: tuple) -> tuple[Any, NamedSharding, NamedSharding]:  # fmt: skip
+            key_impl: str | None, matched: bool,
+            devices: tuple) -> tuple[Any, NamedSharding, NamedSharding]:  # fmt: skip
     mesh = Mesh(np.asarray(devices, dtype=object), ("samples",))
     row, rep = NamedSharding(mesh, P("samples")), NamedSharding(mesh, P())
-    fn = functools.partial(_batch, plant, controller, config, stride, key_impl)
-    return jax.jit(fn, in_shardings=(row, row, rep, rep, row, row), out_shardings=row), row, rep
+    fn = functools.partial(_batch, plant, controller, config, stride, key_impl, matched)
+    shardings = (row, row, rep, rep, row, row, rep)
+    return jax.jit(fn, in_shardings=shardings, out_shardings=row), row, rep
 
 
 def simulate_samples(plant: Plant, controller: Controller, samples: Samples, gains: Any,
                      key: Any, config: SimConfig = _DEFAULT_CONFIG, stride: int = 1,
-                     devices: Any = None) -> tuple[dict, dict, np.ndarray]:  # fmt: skip
+                     devices: Any = None,
+                     model: PlantParams | None = None) -> tuple[dict, dict, np.ndarray]:  # fmt: skip
     """Simulate a ``Samples`` batch as ``run_sweep`` does one chunk (sharded over ``devices``;
-    the batch size must be a multiple of their count). Returns host (metrics, status, T_e)."""
+    the batch size must be a multiple of their count). ``model``: the parameters the controller
+    knows (``run_sweep`` passes the nominal ones); None: each sample's own. Returns host
+    (metrics, status, T_e)."""
     devices = tuple(devices if devices is not None else _default_devices())
     raw, impl = _key_parts(key)
-    fn, row, rep = _runner(plant, controller, config, stride, impl, devices)
-    return _fetch(fn(*_chunk_args(_fetch(samples), gains, raw, row, rep)))
+    fn, row, rep = _runner(plant, controller, config, stride, impl, model is None, devices)
+    host = _fetch(samples)
+    return _fetch(fn(*_chunk_args(host, gains, raw, row, rep, model)))
 
 
-def _chunk_args(host: Samples, gains: Any, raw: Any, row: NamedSharding,
-                rep: NamedSharding) -> tuple:  # fmt: skip
-    """The runner's arguments: samples sharded along their first axis, gains and key replicated."""
-    g = jax.device_get(cast(gains, np.asarray(host.params.C_e).dtype))
+def _chunk_args(host: Samples, gains: Any, raw: Any, row: NamedSharding, rep: NamedSharding,
+                model: PlantParams | None) -> tuple:  # fmt: skip
+    """The runner's arguments: samples sharded along their first axis; gains, key and the
+    controller's model replicated (without a model, sample 0's params stand in, unused)."""
+    dtype = np.asarray(host.params.C_e).dtype
+    g = jax.device_get(cast(gains, dtype))
+    if model is None:
+        model = jax.tree_util.tree_map(lambda x: x[0], host.params)
+    m = jax.device_get(cast(model, dtype))
     return (_put(host.params, row), _put(host.scenario, row), _put(g, rep), _put(raw, rep),
-            _put(host.index, row), _put(host.noise_scale, row))  # fmt: skip
+            _put(host.index, row), _put(host.noise_scale, row), _put(m, rep))  # fmt: skip
 
 
 def _default_devices() -> list:
@@ -235,6 +256,7 @@ def run_sweep(
     envelope_points: int = 600,
     grad_worst: int = 0,
     grad_metric: str = "rms_error_settled_K",
+    controller_model: str = "nominal",
 ) -> SweepResult:
     """Run samples ``start .. start + n - 1`` of ``spec`` around (``params``, ``scenario``).
 
@@ -256,6 +278,10 @@ def run_sweep(
       compile, and a run about as costly as a few forward runs per sample).
       ``sensitivity['per_std']`` scales it by the sweep's std of each quantity: the metric
       change for a one-std change.
+    - ``controller_model``: what the controller knows of the plant. ``"nominal"`` (default):
+      the nominal ``params``, as a controller designed on the model and run on a bench that
+      differs from it; ``"plant"``: each sample's own parameters (a perfectly informed law,
+      which hides the model error that the sweep is meant to expose).
 
     **Returns:** a ``SweepResult`` (host arrays). Raises ``ValueError`` for a spec that leaves
     the valid parameter ranges (before any simulation).
@@ -272,10 +298,14 @@ def run_sweep(
         raise ValueError(f"start = {start!r} must be an integer >= 0")
     if not isinstance(envelope_points, int) or envelope_points < 1:
         raise ValueError(f"envelope_points = {envelope_points!r} must be an integer >= 1")
+    if controller_model not in CONTROLLER_MODELS:
+        raise ValueError(f"controller_model = {controller_model!r} must be one of "
+                         f"{', '.join(CONTROLLER_MODELS)}")  # fmt: skip
     devices = tuple(devices if devices is not None else _default_devices())
     if not devices:
         raise ValueError("devices is empty: give at least one device")
     check_spec(spec, params, scenario, config.noise_sigma)
+    model = params if controller_model == "nominal" else None
     dtype = jnp.asarray(params.C_e).dtype
     chunk = plan_chunk(n, len(devices),
                        per_sample_bytes(plant, controller, params, gains, scenario, config),
@@ -283,7 +313,7 @@ def run_sweep(
     n_saved = int(round(scenario.duration / config.control_dt)) // config.save_every
     stride = max(1, math.ceil(n_saved / envelope_points))
     raw, impl = _key_parts(key)
-    fn, row, rep = _runner(plant, controller, config, stride, impl, devices)
+    fn, row, rep = _runner(plant, controller, config, stride, impl, model is None, devices)
 
     from tqdm import tqdm
 
@@ -299,7 +329,7 @@ def run_sweep(
             if c0 == 0:  # the first call compiles the sampler
                 compile_s += time.perf_counter() - t0
             validate_params(host.params)
-            args = _chunk_args(host, gains, raw, row, rep)
+            args = _chunk_args(host, gains, raw, row, rep, model)
             if c0 == 0:
                 t0 = time.perf_counter()
                 fn.lower(*args).compile()
@@ -328,21 +358,24 @@ def run_sweep(
               "devices": len(devices), "device_kind": str(devices[0].device_kind),
               "compile_s": compile_s, "run_s": run_s, "envelope_stride": stride,
               "plant": plant.name, "controller": controller.name, "scenario": scenario.name,
-              "duration_s": float(scenario.duration)},
+              "duration_s": float(scenario.duration), "controller_model": controller_model},
     )  # fmt: skip
     if grad_worst > 0:
         result.sensitivity = gradient_sensitivity(
             plant, controller, params, gains, scenario, spec, key, config, result, grad_worst,
-            grad_metric)  # fmt: skip
+            grad_metric, controller_model)  # fmt: skip
     return result
 
 
 def gradient_sensitivity(plant: Plant, controller: Controller, params: PlantParams, gains: Any,
                          scenario: Scenario, spec: UncertaintySpec, key: Any, config: SimConfig,
-                         result: SweepResult, k: int,
-                         metric: str = "rms_error_settled_K") -> dict[str, Any]:  # fmt: skip
+                         result: SweepResult, k: int, metric: str = "rms_error_settled_K",
+                         controller_model: str = "nominal") -> dict[str, Any]:  # fmt: skip
     """d ``metric`` / d value of each sampled quantity (parameters, scenario, noise sigma), for
     the ``k`` finite samples of ``result`` with the largest eta_ess (same values and noise).
+    With ``controller_model = "nominal"`` the controller keeps the nominal model, so the
+    gradient is the plant's sensitivity under a fixed controller; ``"plant"`` differentiates
+    through the controller's knowledge of the plant too.
 
     **Returns:** ``{"metric", "index" (k,), "grad": {name: (k,)} [metric unit per quantity
     unit], "per_std": {name: (k,)}}`` (the gradient times the sweep's std of the quantity).
@@ -358,7 +391,9 @@ def gradient_sensitivity(plant: Plant, controller: Controller, params: PlantPara
 
     def one(v: dict, i: Any) -> Any:
         p, s, ns = apply(spec, p0, s0, v, config.noise_sigma)
-        traj = simulate(plant, controller, p, gains, s, noise_key(key, i), config, noise_scale=ns)
+        model = p0 if controller_model == "nominal" else None
+        traj = simulate(plant, controller, p, gains, s, noise_key(key, i), config, noise_scale=ns,
+                        controller_params=model)  # fmt: skip
         return metrics(traj)[metric]
 
     # Forward mode: one tangent per sampled quantity, vectorised; its memory does not grow
@@ -537,6 +572,7 @@ SWEEP_FIELDS: dict[str, tuple[tuple[type, ...], Any]] = {
     "seed": ((int,), 0),
     "noise": ((bool,), True),
     "envelope_points": ((int,), 600),
+    "controller_model": ((str,), "nominal"),
     "sim": ((dict,), None),
 }
 _SIM_FIELDS = {"save_every": (int,), "substeps": (int,), "control_dt": (int, float),
@@ -586,6 +622,9 @@ def read_sweep_config(path: Any = None) -> dict[str, Any]:
     for name, lo in (("n", 1), ("seed", 0), ("envelope_points", 1)):
         if cfg[name] is not None and cfg[name] < lo:
             raise SweepConfigError(f"sweep config '{name}' = {cfg[name]} must be >= {lo}")
+    if cfg["controller_model"] not in CONTROLLER_MODELS:
+        raise SweepConfigError(f"sweep config 'controller_model' = {cfg['controller_model']!r} "
+                               f"is invalid; valid: {', '.join(CONTROLLER_MODELS)}")  # fmt: skip
     if cfg["load"] not in ("constant", "quadratic"):
         raise SweepConfigError(f"sweep config 'load' = {cfg['load']!r} is invalid; valid: "
                                "constant, quadratic")  # fmt: skip

@@ -66,13 +66,16 @@ def test_batched_sweep_equals_looped_simulate(base):
         one = lambda x, j=j: x[j]  # noqa: E731
         p, sc = jax.tree_util.tree_map(one, s.params), jax.tree_util.tree_map(one, s.scenario)
         ns = s.noise_scale[j]
-        traj = jc.simulate(PLANT, CTRL, p, GAINS, sc, S.noise_key(KEY, i), CFG, noise_scale=ns)
+        # The controller knows the nominal model (controller_model = "nominal"), not p.
+        traj = jc.simulate(PLANT, CTRL, p, GAINS, sc, S.noise_key(KEY, i), CFG, noise_scale=ns,
+                           controller_params=PARAMS)  # fmt: skip
         m = jc.metrics(traj)
         for k in m:
             np.testing.assert_allclose(base.metrics[k][i], m[k], rtol=1e-12, atol=1e-12, err_msg=k)
         # The sampled noise level reaches the run (and matters to the PID).
         one = np.float64(1.0)  # the same type as ns: no recompile
-        nominal = jc.simulate(PLANT, CTRL, p, GAINS, sc, S.noise_key(KEY, i), CFG, noise_scale=one)
+        nominal = jc.simulate(PLANT, CTRL, p, GAINS, sc, S.noise_key(KEY, i), CFG, noise_scale=one,
+                              controller_params=PARAMS)  # fmt: skip
         assert ns != 1.0 and jc.metrics(nominal)["rms_error_K"] != m["rms_error_K"]
         np.testing.assert_allclose(base.T_e[i], traj.T_e[:: base.info["envelope_stride"]],
                                    rtol=1e-13)  # fmt: skip
@@ -80,6 +83,39 @@ def test_batched_sweep_equals_looped_simulate(base):
             assert base.values[k][i] == s.values[k][j]
     # The samples differ: parameters, not just noise keys, are batched.
     assert np.unique(base.metrics["p_sys_W"]).size == N
+
+
+def test_controller_model_plant_gives_the_controller_each_sample(base):
+    """controller_model = "plant": the law knows each sampled plant (the PID's feedforward uses
+    the pump's parameters), which changes the runs against the nominal-model default."""
+    known = S.run_sweep(PLANT, CTRL, PARAMS, GAINS, SCEN, SPEC, N, KEY, CFG, progress=False,
+                        controller_model="plant")  # fmt: skip
+    assert known.info["controller_model"] == "plant" and base.info["controller_model"] == "nominal"
+    s = _samples()
+    j = 2
+    one = lambda x: x[j]  # noqa: E731
+    p, sc = jax.tree_util.tree_map(one, s.params), jax.tree_util.tree_map(one, s.scenario)
+    traj = jc.simulate(PLANT, CTRL, p, GAINS, sc, S.noise_key(KEY, j), CFG,
+                       noise_scale=s.noise_scale[j])  # fmt: skip
+    for k, v in jc.metrics(traj).items():
+        np.testing.assert_allclose(known.metrics[k][j], v, rtol=1e-12, atol=1e-12, err_msg=k)
+    assert np.all(known.metrics["rms_error_K"] != base.metrics["rms_error_K"])
+    with pytest.raises(ValueError, match="controller_model = 'exact' must be one of nominal, plant"):
+        S.run_sweep(PLANT, CTRL, PARAMS, GAINS, SCEN, SPEC, N, KEY, CFG, progress=False,
+                    controller_model="exact")  # fmt: skip
+
+
+def test_simulate_controller_params_default_is_the_plant():
+    """controller_params=params is the default; other controller params change the command."""
+    sc = dataclasses.replace(SCEN, duration=0.5, settle=0.2)
+    a = jc.simulate(PLANT, CTRL, PARAMS, GAINS, sc, KEY, CFG)
+    b = jc.simulate(PLANT, CTRL, PARAMS, GAINS, sc, KEY, CFG, controller_params=PARAMS)
+    np.testing.assert_array_equal(a.T_e, b.T_e)
+    np.testing.assert_array_equal(a.command.X_p, b.command.X_p)
+    other = dataclasses.replace(PARAMS, pump=dataclasses.replace(PARAMS.pump,
+                                                                 C_im=2 * PARAMS.pump.C_im))  # fmt: skip
+    c = jc.simulate(PLANT, CTRL, PARAMS, GAINS, sc, KEY, CFG, controller_params=other)
+    assert not np.allclose(a.command.X_p, c.command.X_p)
 
 
 def test_chunking_position_and_padding_do_not_change_a_sample(base):
@@ -127,6 +163,23 @@ SHARDED = textwrap.dedent("""
 """)
 
 
+def test_cli_sweep_uses_one_cpu_device_per_core(tmp_path):
+    """A fresh `jaxcool sweep` process on CPU shards over one host device per core (XLA runs a
+    vmapped batch on about one core per device); XLA_FLAGS, when it sets the count, wins."""
+    cores = len(os.sched_getaffinity(0))
+    code = ("import sys; from jaxcool.cli import main; sys.exit(main(['sweep', '--n', '4', "
+            "'--duration', '0.2', '--no-plots', '--no-progress', '--out', sys.argv[1]]))")
+    for flags, want in (("", cores), ("--xla_force_host_platform_device_count=1", 1)):
+        env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+        env.update({"JAX_PLATFORMS": "cpu"}, **({"XLA_FLAGS": flags} if flags else {}))
+        out = tmp_path / f"d{want}"
+        proc = subprocess.run([sys.executable, "-c", code, str(out)], env=env, cwd=ROOT,
+                              capture_output=True, text=True, timeout=300)  # fmt: skip
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        info = json.loads((out / "summary.json").read_text())["info"]
+        assert info["devices"] == want and info["controller_model"] == "nominal"
+
+
 def test_sharded_over_4_devices_equals_one_device(base, tmp_path):
     # The parent's run is the one-device reference on CPU; elsewhere (a GPU) the child runs
     # its own one-device CPU reference too.
@@ -159,7 +212,7 @@ def test_a_failed_sample_is_isolated_and_excluded(base):
     beta[2] = 1e14  # an absurd bulk modulus: the pressure mode is far past RK4's limit
     bad = dataclasses.replace(s, params=dataclasses.replace(
         s.params, pump=dataclasses.replace(s.params.pump, beta=beta)))  # fmt: skip
-    m, st, T_e = S.simulate_samples(PLANT, CTRL, bad, GAINS, KEY, CFG)
+    m, st, T_e = S.simulate_samples(PLANT, CTRL, bad, GAINS, KEY, CFG, model=PARAMS)
     failed = S.failed_mask(m, st)
     assert failed.tolist() == [False, False, True, False, False, False]
     assert st["first_nonfinite_sample"][2] >= 0 and np.isfinite(T_e[2]).all()  # frozen, not NaN
@@ -287,9 +340,14 @@ def test_gains_from_a_best_gains_json(tmp_path):
         S.read_sweep_config(tmp_path / "s.toml")
 
 
-def test_bundled_sweep_config_reads():
+def test_bundled_sweep_config_reads(tmp_path):
     cfg = S.read_sweep_config(ROOT / "tuning/sweep-paper-test2.toml")
     assert cfg["controller"] == "backstepping" and cfg["uncertainty"] == SPEC
+    assert cfg["controller_model"] == "nominal"
+    (tmp_path / "s.toml").write_text('controller_model = "exact"\n')
+    with pytest.raises(S.SweepConfigError, match="'controller_model' = 'exact' is invalid; "
+                       "valid: nominal, plant"):  # fmt: skip
+        S.read_sweep_config(tmp_path / "s.toml")
 
 
 @pytest.mark.slow  # one forward-mode compile of simulate (~15 s); nothing else covers it
@@ -302,8 +360,10 @@ def test_gradient_sensitivity_matches_finite_differences(base):
 
     def rms(name, h):
         v = dict(values, **{name: values[name] + h})
-        p, sc, ns = U.apply(SPEC, jc._params.cast(PARAMS, jnp.float64), SCEN, v)
-        traj = jc.simulate(PLANT, CTRL, p, GAINS, sc, S.noise_key(KEY, i), CFG, noise_scale=ns)
+        p0 = jc._params.cast(PARAMS, jnp.float64)
+        p, sc, ns = U.apply(SPEC, p0, SCEN, v)
+        traj = jc.simulate(PLANT, CTRL, p, GAINS, sc, S.noise_key(KEY, i), CFG, noise_scale=ns,
+                           controller_params=p0)  # fmt: skip
         return float(jc.metrics(traj)["rms_error_settled_K"])
 
     for name, h in (("M2", 1e-4), ("scenario.T_inf", 1e-3), ("C_e", 1.0), ("noise.sigma", 1e-5)):

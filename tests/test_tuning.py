@@ -230,6 +230,10 @@ def test_cli_robust_tune_over_monte_carlo_batches(tmp_path, capsys):
     assert main(["tune", "--config", str(cfgfile), "--robust", str(tmp_path / "r.toml"),
                  "--out", str(out)]) == 2
     assert "risk.measure" in capsys.readouterr().err
+    (tmp_path / "r.toml").write_text('[risk]\ncontroller_model = "exact"\n')
+    assert main(["tune", "--config", str(cfgfile), "--robust", str(tmp_path / "r.toml"),
+                 "--out", str(out)]) == 2
+    assert "risk.controller_model = 'exact'; valid: nominal, plant" in capsys.readouterr().err
 
 
 def test_objective_is_weighted_mean_over_scenarios_and_keys():

@@ -10,7 +10,9 @@ per-sample costs J_i with the configured measure:
 - ``cvar``: CVaR at level alpha, the mean of the worst ceil((1 - alpha) * samples) costs.
 
 A sample whose run stopped being finite costs ``failure_penalty`` (a constant, so it adds no
-gradient): excluding it instead would reward gains that make plants unstable. Configured with
+gradient): excluding it instead would reward gains that make plants unstable. As in
+``jaxcool.sweep``, the controller knows only the nominal model (``controller_model =
+"nominal"``, the default; ``"plant"`` lets it know each sampled plant). Configured with
 ``jaxcool tune --config CFG --robust RISK.toml`` (see ``tuning/robust-paper-test2.toml``).
 """
 
@@ -34,12 +36,14 @@ class RobustSpec:
     k: float = 1.0
     samples: int = 16
     failure_penalty: float = 10.0
+    controller_model: str = "nominal"  # "nominal" | "plant" (jaxcool.sweep.CONTROLLER_MODELS)
     spec: Any = None  # jaxcool.uncertainty.UncertaintySpec (hashable)
     source: str = ""
 
 
 def load_robust(path: str | Path) -> RobustSpec:
-    """Read ``[risk]`` (measure, alpha, k, samples, failure_penalty, uncertainty) from TOML."""
+    """Read ``[risk]`` (measure, alpha, k, samples, failure_penalty, controller_model,
+    uncertainty) from TOML."""
     from ..io.files import read_toml
     from ..uncertainty import load_spec
     from ._config import ConfigError
@@ -49,13 +53,18 @@ def load_robust(path: str | Path) -> RobustSpec:
         raise ConfigError(f"{path}: unknown section(s) {', '.join(sorted(set(data) - {'risk'}))}; "
                           "valid: risk")  # fmt: skip
     r = data.get("risk", {})
-    allowed = {"measure", "alpha", "k", "samples", "failure_penalty", "uncertainty"}
+    allowed = {"measure", "alpha", "k", "samples", "failure_penalty", "controller_model",
+               "uncertainty"}  # fmt: skip
     if set(r) - allowed:
         raise ConfigError(f"{path}: risk: unknown field(s) {', '.join(sorted(set(r) - allowed))}; "
                           f"valid: {', '.join(sorted(allowed))}")  # fmt: skip
     measure = r.get("measure", "cvar")
     if measure not in MEASURES:
         raise ConfigError(f"{path}: risk.measure = {measure!r}; valid: {', '.join(MEASURES)}")
+    models = ("nominal", "plant")
+    model = r.get("controller_model", "nominal")
+    if model not in models:
+        raise ConfigError(f"{path}: risk.controller_model = {model!r}; valid: {', '.join(models)}")
 
     def num(name: str, default: float, lo: float, hi: float, integer: bool = False) -> Any:
         v = r.get(name, default)
@@ -72,6 +81,7 @@ def load_robust(path: str | Path) -> RobustSpec:
                       k=float(num("k", 1.0, 0.0, 10.0)),
                       samples=num("samples", 16, 2, 4096, integer=True),
                       failure_penalty=float(num("failure_penalty", 10.0, 0.0, 1e6)),
+                      controller_model=model,
                       spec=load_spec(unc), source=str(path))  # fmt: skip
 
 
@@ -103,8 +113,11 @@ def robust_objective(problem: Any, gains: Any, weights: Any, key: Any, data: Any
                    problem.sim.noise_sigma)  # fmt: skip
         keys = jax.random.split(jax.random.fold_in(key, 1000 + i), B)
 
-        def one(p: Any, sc: Any, k: Any, ns: Any) -> tuple[Any, dict[str, Any]]:
-            traj = simulate(problem.plant, problem.controller, p, gains, sc, k, problem.sim, ns)
+        model = nominal if rs.controller_model == "nominal" else None
+
+        def one(p: Any, sc: Any, k: Any, ns: Any, model: Any = model) -> tuple[Any, dict[str, Any]]:
+            traj = simulate(problem.plant, problem.controller, p, gains, sc, k, problem.sim, ns,
+                            model)  # fmt: skip
             return cost_and_metrics(traj, weights)
 
         J, m = jax.vmap(one)(S.params, S.scenario, keys, S.noise_scale)
