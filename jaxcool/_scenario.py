@@ -34,8 +34,31 @@ class Profile:
     phase: Any = 0.0  # sinusoid phase [rad]
 
     def __call__(self, t: Any) -> Any:
-        base = jnp.interp(t, self.times, self.values)
+        base = interp_knots(t, self.times, self.values)
         return base + self.amplitude * jnp.sin(2.0 * jnp.pi * t / self.period + self.phase)
+
+
+def interp_knots(t: Any, times: Any, values: Any) -> Any:
+    """Piecewise-linear through (times, values), held at the end values outside them: the
+    formula of ``jnp.interp`` (equal to rounding; tested). The segment is found by comparing ``t`` with every
+    knot instead of a binary search: a profile has a handful of knots, and when a Monte Carlo
+    batch gives every sample its own knots (a sampled ambient or heat input) the search runs
+    at every RK4 stage of every sample; there the comparison makes the whole sweep about 2-3x
+    faster (``Profile`` docs, README "Monte Carlo sweeps")."""
+    times, values = jnp.asarray(times), jnp.asarray(values)
+    t = jnp.asarray(t, jnp.result_type(times, values, t, float))
+    n = times.shape[-1]
+    if n == 1:
+        return jnp.broadcast_to(values[0], t.shape).astype(t.dtype)
+    count = jnp.sum(times <= t[..., None], axis=-1)  # knots at or before t
+    i = jnp.clip(count, 1, n - 1)
+    x0, x1 = times[i - 1], times[i]
+    f0, f1 = values[i - 1], values[i]
+    dx = x1 - x0
+    flat = jnp.abs(dx) <= np.spacing(np.finfo(dx.dtype).eps)  # a zero-length step
+    f = jnp.where(flat, f0, f0 + ((t - x0) / jnp.where(flat, 1, dx)) * (f1 - f0))
+    f = jnp.where(t < times[0], values[0], f)
+    return jnp.where(t > times[-1], values[-1], f)
 
 
 def constant(value: float) -> Profile:

@@ -55,7 +55,16 @@ from ._scenario import Scenario
 from ._simulate import SimConfig, simulate
 from .controllers import Controller
 from .plants import Plant
-from .uncertainty import Samples, UncertaintySpec, _sample, apply, check_spec, tag
+from .uncertainty import (
+    Samples,
+    UncertaintySpec,
+    _sample,
+    apply,
+    check_spec,
+    merge_scenario,
+    split_scenarios,
+    tag,
+)
 
 #: Metrics that summaries report (mean, percentiles and worst: the largest value).
 SUMMARY_METRICS = ("eta_ess_K", "rms_error_settled_K", "p_sys_W")
@@ -169,30 +178,35 @@ def _fetch(tree: Any) -> Any:
 
 
 def _batch(plant: Plant, controller: Controller, config: SimConfig, stride: int,
-           key_impl: str | None, matched: bool, params: PlantParams, scenario: Scenario,
-           gains: Any, key_data: Any, index: Any, noise_scale: Any,
-           model: PlantParams) -> tuple[dict, dict, Any]:  # fmt: skip
+           key_impl: str | None, matched: bool, treedef: Any, flags: tuple[bool, ...],
+           params: PlantParams, rows: list, shared: list, gains: Any, key_data: Any, index: Any,
+           noise_scale: Any, model: PlantParams) -> tuple[dict, dict, Any]:  # fmt: skip
     """Simulate a batch of sampled (params, scenario, noise scale) under a controller that knows
     ``model`` (or, if ``matched``, each sample's own params); returns metrics, status,
-    T_e[:, ::stride]."""
+    T_e[:, ::stride]. The scenario comes split (``uncertainty.split_scenarios``): the leaves
+    that vary between samples, batched, and the rest once for all, so that a profile's sinusoid
+    is evaluated once per time for the batch (3x the whole run's cost when every sample had
+    its own copy: measured on paper-test2, 128 samples)."""
     key = key_data if key_impl is None else jax.random.wrap_key_data(key_data, impl=key_impl)
 
-    def one(p: PlantParams, s: Scenario, i: Any, ns: Any) -> Any:
+    def one(p: PlantParams, r: list, i: Any, ns: Any) -> Any:
+        s = merge_scenario(treedef, flags, r, shared)
         return simulate(plant, controller, p, gains, s, noise_key(key, i), config, noise_scale=ns,
                         controller_params=None if matched else model)  # fmt: skip
 
-    traj = jax.vmap(one)(params, scenario, index, noise_scale)
+    traj = jax.vmap(one)(params, rows, index, noise_scale)
     return metrics(traj), status(traj), traj.T_e[:, ::stride]
 
 
 @functools.lru_cache(maxsize=16)
 def _runner(plant: Plant, controller: Controller, config: SimConfig, stride: int,
-            key_impl: str | None, matched: bool,
+            key_impl: str | None, matched: bool, treedef: Any, flags: tuple[bool, ...],
             devices: tuple) -> tuple[Any, NamedSharding, NamedSharding]:  # fmt: skip
     mesh = Mesh(np.asarray(devices, dtype=object), ("samples",))
     row, rep = NamedSharding(mesh, P("samples")), NamedSharding(mesh, P())
-    fn = functools.partial(_batch, plant, controller, config, stride, key_impl, matched)
-    shardings = (row, row, rep, rep, row, row, rep)
+    fn = functools.partial(_batch, plant, controller, config, stride, key_impl, matched,
+                           treedef, flags)  # fmt: skip
+    shardings = (row, row, rep, rep, rep, row, row, rep)
     return jax.jit(fn, in_shardings=shardings, out_shardings=row), row, rep
 
 
@@ -205,23 +219,32 @@ def simulate_samples(plant: Plant, controller: Controller, samples: Samples, gai
     knows (``run_sweep`` passes the nominal ones); None: each sample's own. Returns host
     (metrics, status, T_e)."""
     devices = tuple(devices if devices is not None else _default_devices())
+    fn, args = _prepare(plant, controller, config, stride, key, devices, _fetch(samples), gains,
+                        model)  # fmt: skip
+    return _fetch(fn(*args))
+
+
+def _prepare(plant: Plant, controller: Controller, config: SimConfig, stride: int, key: Any,
+             devices: tuple, host: Samples, gains: Any,
+             model: PlantParams | None) -> tuple[Any, tuple]:  # fmt: skip
+    """The compiled runner for a host ``Samples`` chunk and its arguments: samples sharded along
+    their first axis; gains, key, the shared scenario leaves and the controller's model
+    replicated (without a model, sample 0's params stand in, unused). A scenario leaf is shared
+    when it is the same for every sample of the chunk."""
     raw, impl = _key_parts(key)
-    fn, row, rep = _runner(plant, controller, config, stride, impl, model is None, devices)
-    host = _fetch(samples)
-    return _fetch(fn(*_chunk_args(host, gains, raw, row, rep, model)))
-
-
-def _chunk_args(host: Samples, gains: Any, raw: Any, row: NamedSharding, rep: NamedSharding,
-                model: PlantParams | None) -> tuple:  # fmt: skip
-    """The runner's arguments: samples sharded along their first axis; gains, key and the
-    controller's model replicated (without a model, sample 0's params stand in, unused)."""
+    leaves, treedef = jax.tree_util.tree_flatten(host.scenario)
+    flags = tuple(bool(np.any(np.asarray(x) != np.asarray(x)[:1])) for x in leaves)
+    fn, row, rep = _runner(plant, controller, config, stride, impl, model is None, treedef,
+                           flags, devices)  # fmt: skip
+    rows, shared = split_scenarios(host.scenario, flags)
     dtype = np.asarray(host.params.C_e).dtype
     g = jax.device_get(cast(gains, dtype))
     if model is None:
         model = jax.tree_util.tree_map(lambda x: x[0], host.params)
     m = jax.device_get(cast(model, dtype))
-    return (_put(host.params, row), _put(host.scenario, row), _put(g, rep), _put(raw, rep),
-            _put(host.index, row), _put(host.noise_scale, row), _put(m, rep))  # fmt: skip
+    return fn, (_put(host.params, row), _put(rows, row), _put(shared, rep), _put(g, rep),
+                _put(raw, rep), _put(host.index, row), _put(host.noise_scale, row),
+                _put(m, rep))  # fmt: skip
 
 
 def _default_devices() -> list:
@@ -312,8 +335,6 @@ def run_sweep(
                        memory_budget_bytes, chunk)  # fmt: skip
     n_saved = int(round(scenario.duration / config.control_dt)) // config.save_every
     stride = max(1, math.ceil(n_saved / envelope_points))
-    raw, impl = _key_parts(key)
-    fn, row, rep = _runner(plant, controller, config, stride, impl, model is None, devices)
 
     from tqdm import tqdm
 
@@ -329,7 +350,8 @@ def run_sweep(
             if c0 == 0:  # the first call compiles the sampler
                 compile_s += time.perf_counter() - t0
             validate_params(host.params)
-            args = _chunk_args(host, gains, raw, row, rep, model)
+            fn, args = _prepare(plant, controller, config, stride, key, devices, host, gains,
+                                model)  # fmt: skip
             if c0 == 0:
                 t0 = time.perf_counter()
                 fn.lower(*args).compile()

@@ -481,6 +481,35 @@ def _concrete(tree: Any) -> bool:
     return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))
 
 
+def varying_scenario_leaves(spec: UncertaintySpec, scenario: Scenario) -> tuple[bool, ...]:
+    """Which leaves of ``scenario`` (in ``jax.tree_util`` order) differ between samples of
+    ``spec``: what ``apply`` writes, the ``values`` of a sampled profile and, in relative mode,
+    its ``amplitude``. A batch can share the other leaves instead of repeating them per sample;
+    that matters for speed: a profile's sinusoid is then evaluated once per time for the whole
+    batch, not once per sample (``sweep._batch``)."""
+    mode = {e.name.split(".", 1)[1]: e.mode for e in spec.entries if e.name.startswith("scenario.")}
+    flags = []
+    for path, _ in jax.tree_util.tree_flatten_with_path(scenario)[0]:
+        names = [k.name for k in path if isinstance(k, jax.tree_util.GetAttrKey)]
+        field, leaf = names[0], names[-1]
+        flags.append(field in mode and (leaf == "values"
+                                        or (leaf == "amplitude" and mode[field] == "relative")))
+    return tuple(flags)
+
+
+def split_scenarios(batch: Scenario, flags: tuple[bool, ...]) -> tuple[list, list]:
+    """A batched ``Scenario`` -> (its varying leaves, batched; the others, from sample 0)."""
+    leaves = jax.tree_util.tree_leaves(batch)
+    return ([x for x, f in zip(leaves, flags, strict=True) if f],
+            [x[0] for x, f in zip(leaves, flags, strict=True) if not f])  # fmt: skip
+
+
+def merge_scenario(treedef: Any, flags: tuple[bool, ...], rows: list, shared: list) -> Scenario:
+    """One sample's ``Scenario`` from ``split_scenarios``'s parts (``rows`` already indexed)."""
+    r, s = iter(rows), iter(shared)
+    return jax.tree_util.tree_unflatten(treedef, [next(r) if f else next(s) for f in flags])
+
+
 def sample(spec: UncertaintySpec, nominal_params: PlantParams, nominal_scenario: Scenario,
            key: Any, indices: Any, noise_sigma: float = PAPER_NOISE_SIGMA) -> Samples:  # fmt: skip
     """Draw the samples ``indices`` (integers, shape (B,)) of ``spec`` around the nominals.

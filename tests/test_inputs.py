@@ -158,3 +158,33 @@ def test_cli_simulate_writes_results(tmp_path, capsys):
 def test_cli_reproduce_rejects_unknown_study(capsys, tmp_path):
     assert main(["reproduce", "fig9", "--out", str(tmp_path)]) == 2
     assert "unknown study 'fig9'" in capsys.readouterr().err
+
+
+def test_profile_interp_equals_jnp_interp():
+    """Profiles find their segment by comparing t with every knot (fast under vmap over
+    per-sample knots); values and gradients are jnp.interp's to rounding (the same formula;
+    XLA may fuse it differently): at knots, between, outside, on a zero-length step, and
+    vmapped over batched knots."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxcool._scenario import interp_knots
+
+    jax.config.update("jax_enable_x64", True)
+    rng = np.random.default_rng(3)
+    times = np.array([0.0, 1.0, 1.0, 2.5, 4.0, 7.0])  # a zero-length step at t = 1
+    values = rng.normal(size=times.size)
+    t = np.concatenate([times, [-1.0, 0.3, 1.0 - 1e-15, 3.1, 6.999, 9.0], rng.uniform(-1, 8, 50)])
+    same = lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-15)  # noqa: E731
+    same(jax.jit(interp_knots)(t, times, values), jnp.interp(t, times, values))
+    batch_t = times + rng.uniform(0, 0.1, (8, times.size)).cumsum(axis=1)
+    batch_v = rng.normal(size=(8, times.size))
+    ours = jax.vmap(lambda x, v: jax.vmap(lambda s: interp_knots(s, x, v))(t))(batch_t, batch_v)
+    ref = jax.vmap(lambda x, v: jnp.interp(t, x, v))(batch_t, batch_v)
+    same(ours, ref)
+    for argnum in (0, 2):
+        g_ours = jax.vmap(jax.grad(interp_knots, argnum), (0, None, None))(t, times, values)
+        g_ref = jax.vmap(jax.grad(jnp.interp, argnum), (0, None, None))(t, times, values)
+        same(g_ours, g_ref)
+    assert float(interp_knots(2.0, np.array([1.0]), np.array([5.0]))) == 5.0

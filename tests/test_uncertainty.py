@@ -243,3 +243,29 @@ def test_sample_jits_and_follows_the_dtype():
     # Draws are made in float32 whatever the dtype: a float32 run sees the same samples.
     for name in SMALL.names:
         np.testing.assert_allclose(a.values[name], b.values[name], rtol=2e-6)
+
+
+def test_varying_scenario_leaves_are_exactly_the_sampled_ones():
+    """The robust objective batches only the scenario leaves flagged here and shares the rest;
+    so flagged-shared leaves must be identical across samples, and flagged-varying ones must
+    vary (relative mode also scales the sinusoid's amplitude)."""
+    sc = jc.get_scenario("paper-test2")
+    spec = U.parse_spec({"scenario": {
+        "T_inf": {"dist": "uniform", "mode": "absolute", "low": 290.0, "high": 315.0},
+        "Q_in": {"dist": "normal", "mode": "relative", "std": 0.05},
+    }})  # fmt: skip
+    flags = U.varying_scenario_leaves(spec, sc)
+    paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(sc)[0]]
+    assert {p for p, f in zip(paths, flags, strict=True) if f} == {".T_inf.values", ".Q_in.values",
+                                                       ".Q_in.amplitude"}  # fmt: skip
+    S = U.sample(spec, jc.bench(), sc, jax.random.PRNGKey(0), jnp.arange(5))
+    leaves = jax.tree_util.tree_leaves(S.scenario)
+    for p, x, f in zip(paths, leaves, flags, strict=True):
+        x = np.asarray(x)
+        assert bool(np.any(x != x[:1])) == (f and p != ".Q_in.amplitude"), p  # amplitude 0 * f
+    rows, shared = U.split_scenarios(S.scenario, flags)
+    one = U.merge_scenario(jax.tree_util.tree_structure(S.scenario), flags,
+                           [r[3] for r in rows], shared)  # fmt: skip
+    ref = jax.tree_util.tree_map(lambda x: x[3], S.scenario)
+    for a, b in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(ref), strict=True):
+        np.testing.assert_array_equal(a, b)

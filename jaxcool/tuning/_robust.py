@@ -95,11 +95,28 @@ def risk(J: Any, rs: RobustSpec) -> Any:
     return jnp.mean(jax.lax.top_k(J, n_tail)[0])
 
 
+def _batch_costs(problem: Any, gains: Any, weights: Any, S: Any, keys: Any, model: Any,
+                 flags: tuple[bool, ...]) -> tuple[Any, dict[str, Any]]:  # fmt: skip
+    """Per-sample (J, metrics) of a ``Samples`` batch. Only the scenario leaves that vary
+    (``flags``) are batched, so a shared sinusoid is evaluated once per time for the batch."""
+    from .._simulate import simulate
+    from ..uncertainty import merge_scenario, split_scenarios
+    from ._cost import cost_and_metrics
+
+    rows, shared = split_scenarios(S.scenario, flags)
+    treedef = jax.tree_util.tree_structure(S.scenario)
+
+    def one(p: Any, r: list, k: Any, ns: Any) -> tuple[Any, dict[str, Any]]:
+        sc = merge_scenario(treedef, flags, r, shared)
+        traj = simulate(problem.plant, problem.controller, p, gains, sc, k, problem.sim, ns, model)
+        return cost_and_metrics(traj, weights)
+
+    return jax.vmap(one)(S.params, rows, keys, S.noise_scale)
+
+
 def robust_objective(problem: Any, gains: Any, weights: Any, key: Any, data: Any
                      ) -> tuple[Any, dict[str, Any]]:  # fmt: skip
-    from .._simulate import simulate
-    from ..uncertainty import sample
-    from ._cost import cost_and_metrics
+    from ..uncertainty import sample, varying_scenario_leaves
     from ._problem import scenario_params
 
     rs: RobustSpec = problem.robust
@@ -114,13 +131,8 @@ def robust_objective(problem: Any, gains: Any, weights: Any, key: Any, data: Any
         keys = jax.random.split(jax.random.fold_in(key, 1000 + i), B)
 
         model = nominal if rs.controller_model == "nominal" else None
-
-        def one(p: Any, sc: Any, k: Any, ns: Any, model: Any = model) -> tuple[Any, dict[str, Any]]:
-            traj = simulate(problem.plant, problem.controller, p, gains, sc, k, problem.sim, ns,
-                            model)  # fmt: skip
-            return cost_and_metrics(traj, weights)
-
-        J, m = jax.vmap(one)(S.params, S.scenario, keys, S.noise_scale)
+        J, m = _batch_costs(problem, gains, weights, S, keys, model,
+                            varying_scenario_leaves(rs.spec, scenario))  # fmt: skip
         ok = jnp.isfinite(J) & m.pop("finite")
         J = jnp.where(ok, J, rs.failure_penalty)
         R = risk(J, rs)
