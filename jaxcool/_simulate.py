@@ -88,7 +88,8 @@ class Trajectory:
     final_state: PlantState
     quad: Flows  # time integrals of the flows over the run [J]
     acc: Accumulator  # running metric sums at the control rate
-    first_nonfinite: Any  # first control sample whose step was not finite, -1 if none
+    first_nonfinite: Any  # first control sample whose step was not finite (or left
+    #                       STATE_BOUND), -1 if none
     T_ref: Any  # offset of the temperature states [K]
     duration: float = static_field(default=0.0)  # simulated time [s]
     control_dt: float = static_field(default=5e-3)
@@ -114,6 +115,25 @@ def _dtype_of(params: PlantParams) -> Any:
 def _all_finite(tree: Any) -> Any:
     leaves = jax.tree_util.tree_leaves(tree)
     return functools.reduce(jnp.logical_and, [jnp.all(jnp.isfinite(x)) for x in leaves])
+
+
+#: Largest |state component| (SI: K, rad/s, Pa) of a sound run; the physical ones stay below
+#: ~1e8. Past it a run has blown up (an RK4 step beyond its stability limit) and is frozen.
+STATE_BOUND = 1.0e12
+
+
+def _within_bound(tree: Any) -> Any:
+    leaves = jax.tree_util.tree_leaves(tree)
+    return functools.reduce(jnp.logical_and,
+                            [jnp.all(jnp.abs(x) <= STATE_BOUND) for x in leaves])  # fmt: skip
+
+
+def _bounded(tree: Any) -> Any:
+    """The state clipped to +-STATE_BOUND (the identity, with gradient 1, on a sound run). The
+    vector field of a run that is blowing up then never sees an overflow: every value in the
+    step stays finite, so the zero cotangent that the freeze gives the failed step yields a zero
+    gradient, not 0 * inf = NaN (a failed Monte Carlo sample must not poison the gradient)."""
+    return jax.tree_util.tree_map(lambda x: jnp.clip(x, -STATE_BOUND, STATE_BOUND), tree)
 
 
 def _noisy(meas: Measurement, key: Any, k: Any, sigma: float, dtype: Any) -> Measurement:
@@ -197,11 +217,11 @@ def simulate(
         u = plant.hold(applied, state, params)
 
         def f(t: Any, y: tuple) -> tuple:
-            return plant.vector_field(t, y[0], u, params, dist_at(t))
+            return plant.vector_field(t, _bounded(y[0]), u, params, dist_at(t))
 
         new_state, new_quad = rk4_steps(f, t_k, (state, quad), dt, m)
-        ok = _all_finite((new_state, new_quad))
-        # A non-finite step freezes the run at its last finite state and is reported.
+        ok = _all_finite((new_state, new_quad)) & _within_bound(new_state)
+        # A non-finite or blown-up step freezes the run at its last sound state and is reported.
         new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_state, state)
         new_quad = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_quad, quad)
         bad = jnp.where((bad < 0) & ~ok, k.astype(bad.dtype), bad)

@@ -268,3 +268,25 @@ def test_objective_is_weighted_mean_over_scenarios_and_keys():
     keys = jax.random.split(key, 2)
     per = {s.name: np.mean([direct(s, k) for k in keys]) for s in (a, b)}
     assert both == pytest.approx(0.75 * per["paper-test2"] + 0.25 * per["paper-fig3"], rel=1e-12)
+
+
+@pytest.mark.parametrize("mode", ["forward", "reverse"])
+def test_a_failed_sample_does_not_poison_the_robust_gradient(mode):
+    """A batch where some sampled plants blow up (a bulk modulus far past RK4's limit): those
+    samples cost the constant failure penalty, and J and its gradient stay finite, equal to
+    the risk and gradient over the finite samples plus the penalty's share."""
+    from jaxcool import uncertainty as U
+    from jaxcool.tuning import value_and_grad
+    from jaxcool.tuning._robust import RobustSpec
+
+    prob, data, w = _problem("pid", "hydraulic", ("K_P", "K_D"), duration=0.5)
+    spec = U.parse_spec({"params": {"pump": {"beta": {"dist": "lognormal", "sigma": 5.0,
+                                                      "truncate": 2.0}}}})  # fmt: skip
+    rs = RobustSpec(measure="mean", samples=6, failure_penalty=10.0, spec=spec)
+    prob = dataclasses.replace(prob, robust=rs)
+    th, key = prob.theta(data.base_gains), jax.random.PRNGKey(5)
+    J, aux, g = jax.jit(value_and_grad(prob, mode))(th, w, key, data)
+    failed = int(aux["s0/failed"])
+    assert 1 <= failed < rs.samples, failed  # the key gives a mix of blown-up and sound plants
+    assert np.isfinite(float(J)) and np.all(np.isfinite(np.asarray(g))), (J, g)
+    assert float(J) > failed * rs.failure_penalty / rs.samples
