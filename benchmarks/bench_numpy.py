@@ -64,14 +64,17 @@ def _setup(loop: Loop, batch: int) -> tuple:
     return params, keys, gains, scen, cstate, y0
 
 
-def scipy_case(case: dict) -> dict:
+def scipy_case(case: dict, loop: Loop | None = None, quiet: bool = False) -> dict:
+    """SciPy ``solve_ivp`` once per control period over ``loop`` (default: the benchmark's
+    paper-test2 loop cut to ``case["horizon"]`` seconds; a caller may pass a sampled plant and
+    scenario with other gains). Sensor noise is off; the sample is ``loop.params`` itself."""
     try:
         import scipy
         from scipy.integrate import solve_ivp
     except ImportError:
         print("  SciPy is not installed: peer skipped")
         return {"skipped": "scipy is not installed"}
-    loop = make_loop(case["horizon"])
+    loop = loop if loop is not None else make_loop(case["horizon"])
     ref = np.load(case["reference"]) if case.get("reference") else None
     params, keys, gains, scen, cstate0, y0 = _setup(loop, 1)
     p1 = jax.tree_util.tree_map(lambda x: x[0], params)
@@ -114,10 +117,11 @@ def scipy_case(case: dict) -> dict:
                "njev_per_period": njev / n, "max_abs_dT_e_vs_jaxcool_K": dT,
                "full_horizon_s_per_traj": wall * case["full_horizon"] / loop.duration}  # fmt: skip
         res["methods"].append(row)
-        print(f"  SciPy {method:5s}: {loop.duration:g} s simulated in {wall:.2f} s "
-              f"(controller {t_ctl:.2f} s, {row['nfev_per_period']:.0f} f-evals/period) -> "
-              f"{row['full_horizon_s_per_traj']:.0f} s per {case['full_horizon']:g}-s trajectory; "
-              f"max |dT_e| vs jaxcool {dT:.2e} K")  # fmt: skip
+        if not quiet:
+            print(f"  SciPy {method:5s}: {loop.duration:g} s simulated in {wall:.2f} s "
+                  f"(controller {t_ctl:.2f} s, {row['nfev_per_period']:.0f} f-evals/period) -> "
+                  f"{row['full_horizon_s_per_traj']:.0f} s per {case['full_horizon']:g}-s trajectory; "
+                  f"max |dT_e| vs jaxcool {dT:.2e} K")  # fmt: skip
     return res
 
 
