@@ -377,14 +377,15 @@ def speed_section(res: dict, n: int) -> list[str]:
         L.append(row(f"evaluation sweep, {name} gains", r["info"]))
     od = res.get("onedev")
     if isinstance(od, dict) and "info" in od:
-        L.append(row("first samples again, nominal-tuned gains, one device", od["info"]))
+        L.append(row(f"first samples again, nominal-tuned gains, one of the "
+                     f"{od.get('local_devices', 1)} host devices", od["info"]))  # fmt: skip
     sp = res.get("scipy", {})
     if "seconds_per_simulated_second" in sp:
         for key, m in (("seconds_per_simulated_second", "Radau"),
                        ("rk45_seconds_per_simulated_second", "RK45")):  # fmt: skip
             per = sp[key] * 600.0
             L.append(f"| SciPy `solve_ivp` {m} loop, extrapolated | {n} | - | 1 | "
-                     f"{per * n / 3600:.0f} h | {per:.0f} s |")  # fmt: skip
+                     f"{per * n / 3600:.0f} h | {per:.0f} s | - |")  # fmt: skip
     L.append("")
     if isinstance(od, dict) and "info" in od:
         diffs = ", ".join(f"{k[13:]} {od[k]:.1e}" for k in od if k.startswith("max_abs_diff_"))
@@ -407,6 +408,19 @@ def load_risk() -> Any:
     from jaxcool.tuning._robust import load_robust
 
     return load_robust(RISK_CFG)
+
+
+def publish(runs: Path, out: Path, res: dict) -> None:
+    """Copy into ``out`` what the report points to: the nominal-tuned sweep's plots and summary,
+    and the robust-tuned gains (``best_gains.json`` of the robust run)."""
+    import shutil
+
+    src = runs / "eval-nominal-tuned"
+    for name in ("envelope.png", "histograms.png", "drivers.png", "summary.json"):
+        if (src / name).exists():
+            shutil.copyfile(src / name, out / f"nominal-tuned-{name}")
+    if "robust" in res and (Path(res["robust"]["dir"]) / "best_gains.json").exists():
+        shutil.copyfile(Path(res["robust"]["dir"]) / "best_gains.json", out / "robust_best_gains.json")
 
 
 def write_report(out: Path, res: dict, n: int) -> None:
@@ -463,7 +477,11 @@ def write_report(out: Path, res: dict, n: int) -> None:
                 L += [f"Gradient norm per step: robust run {g['robust'][0]:.3g}-{g['robust'][1]:.3g}, "
                       f"nominal run {g['nominal'][0]:.3g}-{g['nominal'][1]:.3g} (`history.csv` of "
                       "each).", ""]  # fmt: skip
-        L += ["![distributions](eval_distributions.png)", ""]
+        L += ["![distributions](eval_distributions.png)", "",
+              "The nominal-tuned batch's T_e envelope, histograms and drivers (Spearman "
+              "correlations) are `nominal-tuned-envelope.png`, `nominal-tuned-histograms.png` "
+              "and `nominal-tuned-drivers.png`; its summary is `nominal-tuned-summary.json`; "
+              "the robust-tuned gains are `robust_best_gains.json`.", ""]
     L += capacity_section(res)
     L += speed_section(res, n)
     (out / "report.md").write_text("\n".join(L) + "\n")
@@ -511,6 +529,7 @@ def main() -> None:
         res["eval"] = cached(runs, f"eval-{a.n_eval}", a.fresh,
                              lambda: evaluate(runs, sets, a.n_eval, out, a.eval_devices, a.fresh))  # fmt: skip
         plot_eval(res["eval"], out / "eval_distributions.png")
+        publish(runs, out, res)
         write_report(out, res, a.n_eval)
     if "capacity" in steps:
         print("== capacity", flush=True)
