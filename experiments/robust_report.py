@@ -70,25 +70,37 @@ def robust(runs: Path, nominal: dict, iterations: int, lr: float) -> dict:
             "iterations": len(hist), "dir": str(out)}
 
 
+def _setup() -> tuple:
+    """What every step shares: the risk config's spec, the hydraulic plant, the backstepping
+    controller, paper-test2 and its nominal parameters."""
+    from jaxcool.tuning._problem import scenario_params
+
+    sc = jc.get_scenario("paper-test2")
+    return (load_risk().spec, jc.get_plant("hydraulic"), jc.get_controller("backstepping"), sc,
+            scenario_params(jc.bench(), sc))  # fmt: skip
+
+
+def _timed_sweep(gains: dict, n: int, devices: list) -> Any:
+    """The evaluation batch (seed EVAL_SEED) under ``gains``, with the machine's 5-min load
+    average before and after in its info (~ the core count: this run alone)."""
+    from jaxcool.sweep import run_sweep
+
+    spec, plant, ctrl, sc, params = _setup()
+    g = dataclasses.replace(ctrl.default_gains(), **gains)
+    load0 = os.getloadavg()[1]
+    r = run_sweep(plant, ctrl, params, g, sc, spec, n, jax.random.PRNGKey(EVAL_SEED),
+                  devices=devices)  # fmt: skip
+    r.info["load_avg_5min"] = [load0, os.getloadavg()[1]]
+    return r
+
+
 def one_device(runs: Path, gains: dict, n: int) -> dict:
     """The first ``n`` samples of the nominal-tuned evaluation sweep again on one device, without
     sharding: its time, and how far its per-sample metrics are from the evaluation run's
     (``eval-nominal-tuned``, sample i is the same draw in both)."""
     import csv
 
-    from jaxcool.sweep import run_sweep
-    from jaxcool.tuning._problem import scenario_params
-    from jaxcool.tuning._robust import load_robust
-
-    spec = load_robust(RISK_CFG).spec
-    plant, ctrl = jc.get_plant("hydraulic"), jc.get_controller("backstepping")
-    sc = jc.get_scenario("paper-test2")
-    params = scenario_params(jc.bench(), sc)
-    g = dataclasses.replace(ctrl.default_gains(), **gains)
-    load0 = os.getloadavg()[1]
-    r = run_sweep(plant, ctrl, params, g, sc, spec, n, jax.random.PRNGKey(EVAL_SEED),
-                  devices=jax.local_devices()[:1])  # fmt: skip
-    r.info["load_avg_5min"] = [load0, os.getloadavg()[1]]
+    r = _timed_sweep(gains, n, jax.local_devices()[:1])
     out = {"info": r.info, "local_devices": jax.local_device_count()}
     rows = list(csv.DictReader(open(runs / "eval-nominal-tuned" / "samples.csv")))[:n]
     if [int(x["index"]) for x in rows] == r.index.tolist():
@@ -115,21 +127,16 @@ def capacity(runs: Path, n: int, worst: int, gains: dict, chunk: int = 64) -> di
     import csv
 
     from jaxcool.sweep import noise_key
-    from jaxcool.tuning._problem import scenario_params
-    from jaxcool.tuning._robust import load_robust
     from jaxcool.uncertainty import sample
 
     rows = list(csv.DictReader(open(runs / "eval-nominal-tuned" / "samples.csv")))
     eta = np.asarray([float(r["eta_ess_K"]) for r in rows])
     index = np.asarray([int(r["index"]) for r in rows])
     order = np.argsort(-np.nan_to_num(eta, nan=np.inf))[:worst]
-    spec = load_robust(RISK_CFG).spec
-    sc = jc.get_scenario("paper-test2")
+    spec, plant, bs, sc, nominal = _setup()
     key = jax.random.PRNGKey(EVAL_SEED)
-    nominal = scenario_params(jc.bench(), sc)
     batch = sample(spec, nominal, sc, key, index[order])
-    plant, bs, co = (jc.get_plant("hydraulic"), jc.get_controller("backstepping"),
-                     jc.get_controller("constant"))  # fmt: skip
+    co = jc.get_controller("constant")
     tuned = dataclasses.replace(bs.default_gains(), **gains)
     full = dataclasses.replace(co.default_gains(), X_p=1.0, X_f=1.0)
     config = jc.SimConfig()
@@ -202,14 +209,8 @@ def _eval_from_files(folder: Path, n: int, gains: dict) -> dict | None:
 
 def evaluate(runs: Path, gain_sets: dict, n: int, out: Path, devices: int | None,
              fresh: bool) -> dict:  # fmt: skip
-    from jaxcool.sweep import run_sweep, summarize, write_sweep
-    from jaxcool.tuning._problem import scenario_params
-    from jaxcool.tuning._robust import load_robust
+    from jaxcool.sweep import summarize, write_sweep
 
-    spec = load_robust(RISK_CFG).spec
-    plant, ctrl = jc.get_plant("hydraulic"), jc.get_controller("backstepping")
-    sc = jc.get_scenario("paper-test2")
-    params = scenario_params(jc.bench(), sc)
     res = {}
     for name, g in gain_sets.items():
         folder = runs / f"eval-{name}"
@@ -218,12 +219,7 @@ def evaluate(runs: Path, gain_sets: dict, n: int, out: Path, devices: int | None
             res[name] = done
             print(f"  eval {name}: from {folder}", flush=True)
             continue
-        gains = dataclasses.replace(ctrl.default_gains(), **g)
-        load0 = os.getloadavg()[1]
-        r = run_sweep(plant, ctrl, params, gains, sc, spec, n, jax.random.PRNGKey(EVAL_SEED),
-                      devices=jax.local_devices()[:devices])  # fmt: skip
-        # the machine's 5-min load average before and after: ~cores = this run alone
-        r.info["load_avg_5min"] = [load0, os.getloadavg()[1]]
+        r = _timed_sweep(g, n, jax.local_devices()[:devices])
         write_sweep(r, folder, config={"gains": g, "seed": EVAL_SEED})
         res[name] = {"summary": summarize(r), "eta": r.metrics["eta_ess_K"].tolist(),
                      "p_sys": r.metrics["p_sys_W"].tolist(), "failed": r.failed.tolist(),
@@ -243,14 +239,10 @@ def scipy_loop(gains: dict, n_samples: int = 3, horizon: float = 5.0) -> dict:
     from bench_numpy import scipy_case
     from common import make_loop
 
-    from jaxcool.tuning._problem import scenario_params
-    from jaxcool.tuning._robust import load_robust
     from jaxcool.uncertainty import sample
 
-    spec = load_robust(RISK_CFG).spec
-    sc = jc.get_scenario("paper-test2")
-    batch = sample(spec, scenario_params(jc.bench(), sc), sc, jax.random.PRNGKey(EVAL_SEED),
-                   np.arange(n_samples))  # fmt: skip
+    spec, _, _, sc, params = _setup()
+    batch = sample(spec, params, sc, jax.random.PRNGKey(EVAL_SEED), np.arange(n_samples))
     base = make_loop(horizon)
     g = dataclasses.replace(base.ctrl.default_gains(), **gains)
     rows = []
@@ -432,13 +424,12 @@ def write_report(out: Path, res: dict, n: int) -> None:
          "controller the nominal ones (`controller_model = \"nominal\"`), as a law designed "
          "on the model and run on a bench that differs from it.", ""]  # fmt: skip
     if "robust" in res:
-        r = res["robust"]
+        r, risk = res["robust"], load_risk()
         L += ["## Robust tuning", "",
               f"`jaxcool tune --config tuning/paper-test2-backstepping.toml --robust "
               f"tuning/robust-paper-test2.toml`, warm-started from the nominal-tuned gains: "
               f"{r['iterations']} steps in {r['wall_s'] / 60:.1f} min, each over a fresh batch "
-              f"of {load_risk().samples} sampled plants ({load_risk().measure}, alpha = "
-              f"{load_risk().alpha:g}).", "",
+              f"of {risk.samples} sampled plants ({risk.measure}, alpha = {risk.alpha:g}).", "",
               "Gains: " + ", ".join(f"{k} = {v:.4g}" for k, v in r["summary"]["gains"].items()
                                      if k in r["summary"]["tuned"]) + ".", ""]  # fmt: skip
     if "eval" in res:

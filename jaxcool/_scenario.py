@@ -40,11 +40,11 @@ class Profile:
 
 def interp_knots(t: Any, times: Any, values: Any) -> Any:
     """Piecewise-linear through (times, values), held at the end values outside them: the
-    formula of ``jnp.interp`` (equal to rounding; tested). The segment is found by comparing ``t`` with every
-    knot instead of a binary search: a profile has a handful of knots, and when a Monte Carlo
-    batch gives every sample its own knots (a sampled ambient or heat input) the search runs
-    at every RK4 stage of every sample; there the comparison makes the whole sweep about 2-3x
-    faster (``Profile`` docs, README "Monte Carlo sweeps")."""
+    formula of ``jnp.interp`` (equal to rounding; tested). The segment is found by comparing
+    ``t`` with every knot instead of a binary search: a profile has a handful of knots, and the
+    search runs at every RK4 stage. On a sweep of 256 samples x 30 s
+    (``benchmarks/sweep_devices.py --counts 0,2``) it took 6.1 s / 3.0 s on 1 / 2 devices
+    against 6.8 s / 3.9 s with ``jnp.interp`` put back."""
     times, values = jnp.asarray(times), jnp.asarray(values)
     t = jnp.asarray(t, jnp.result_type(times, values, t, float))
     n = times.shape[-1]

@@ -252,8 +252,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def _one_host_device_per_core() -> None:
     """Before JAX starts its backends: make one CPU device per core, unless XLA_FLAGS already
     sets the count. XLA runs a vmapped batch on one CPU device on about one core, so the sweep
-    shards its samples over these devices (measured on 2 cores: 2.3x faster than one device;
-    README "Monte Carlo sweeps"). On a GPU machine the GPUs stay the default devices."""
+    shards its samples over these devices (on 2 cores about 2x faster than one device:
+    ``python benchmarks/sweep_devices.py --counts 0,2``). On a GPU machine the GPUs stay the
+    default devices."""
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" in flags:
         return

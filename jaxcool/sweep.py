@@ -56,6 +56,7 @@ from ._simulate import SimConfig, simulate
 from .controllers import Controller
 from .plants import Plant
 from .uncertainty import (
+    CONTROLLER_MODELS,
     Samples,
     UncertaintySpec,
     _sample,
@@ -64,14 +65,13 @@ from .uncertainty import (
     merge_scenario,
     split_scenarios,
     tag,
+    varying_scenario_leaves,
 )
 
 #: Metrics that summaries report (mean, percentiles and worst: the largest value).
 SUMMARY_METRICS = ("eta_ess_K", "rms_error_settled_K", "p_sys_W")
 #: Percentiles of the T_e envelope [%].
 ENVELOPE_PERCENTILES = (1.0, 5.0, 25.0, 50.0, 75.0, 95.0, 99.0)
-#: What the controller may know of a sampled plant (``run_sweep``'s ``controller_model``).
-CONTROLLER_MODELS = ("nominal", "plant")
 #: Default per-device memory budget for one chunk [bytes].
 DEFAULT_MEMORY_BUDGET = 1 << 30
 #: The ``fold_in`` datum of the sensor-noise stream of a sample (apart from every quantity's).
@@ -185,8 +185,8 @@ def _batch(plant: Plant, controller: Controller, config: SimConfig, stride: int,
     ``model`` (or, if ``matched``, each sample's own params); returns metrics, status,
     T_e[:, ::stride]. The scenario comes split (``uncertainty.split_scenarios``): the leaves
     that vary between samples, batched, and the rest once for all, so that a profile's sinusoid
-    is evaluated once per time for the batch (3x the whole run's cost when every sample had
-    its own copy: measured on paper-test2, 128 samples)."""
+    is evaluated once per time for the batch (a per-sample copy made the whole sweep ~3x
+    slower: README "Monte Carlo sweeps", ``benchmarks/sweep_devices.py``)."""
     key = key_data if key_impl is None else jax.random.wrap_key_data(key_data, impl=key_impl)
 
     def one(p: PlantParams, r: list, i: Any, ns: Any) -> Any:
@@ -212,28 +212,32 @@ def _runner(plant: Plant, controller: Controller, config: SimConfig, stride: int
 
 def simulate_samples(plant: Plant, controller: Controller, samples: Samples, gains: Any,
                      key: Any, config: SimConfig = _DEFAULT_CONFIG, stride: int = 1,
-                     devices: Any = None,
-                     model: PlantParams | None = None) -> tuple[dict, dict, np.ndarray]:  # fmt: skip
+                     devices: Any = None, model: PlantParams | None = None,
+                     spec: UncertaintySpec | None = None) -> tuple[dict, dict, np.ndarray]:  # fmt: skip
     """Simulate a ``Samples`` batch as ``run_sweep`` does one chunk (sharded over ``devices``;
     the batch size must be a multiple of their count). ``model``: the parameters the controller
-    knows (``run_sweep`` passes the nominal ones); None: each sample's own. Returns host
-    (metrics, status, T_e)."""
+    knows (``run_sweep`` passes the nominal ones); None: each sample's own. ``spec``: the spec
+    the samples came from, so that only the scenario leaves it varies are batched (None: every
+    leaf, slower, same numbers). Returns host (metrics, status, T_e)."""
     devices = tuple(devices if devices is not None else _default_devices())
-    fn, args = _prepare(plant, controller, config, stride, key, devices, _fetch(samples), gains,
-                        model)  # fmt: skip
+    host = _fetch(samples)
+    n_leaves = len(jax.tree_util.tree_leaves(host.scenario))
+    flags = ((True,) * n_leaves if spec is None else
+             varying_scenario_leaves(spec, jax.tree_util.tree_map(lambda x: x[0], host.scenario)))  # fmt: skip
+    fn, args = _prepare(plant, controller, config, stride, key, devices, host, gains, model,
+                        flags)  # fmt: skip
     return _fetch(fn(*args))
 
 
 def _prepare(plant: Plant, controller: Controller, config: SimConfig, stride: int, key: Any,
-             devices: tuple, host: Samples, gains: Any,
-             model: PlantParams | None) -> tuple[Any, tuple]:  # fmt: skip
+             devices: tuple, host: Samples, gains: Any, model: PlantParams | None,
+             flags: tuple[bool, ...]) -> tuple[Any, tuple]:  # fmt: skip
     """The compiled runner for a host ``Samples`` chunk and its arguments: samples sharded along
-    their first axis; gains, key, the shared scenario leaves and the controller's model
-    replicated (without a model, sample 0's params stand in, unused). A scenario leaf is shared
-    when it is the same for every sample of the chunk."""
+    their first axis; gains, key, the shared scenario leaves (``flags`` false: see
+    ``uncertainty.varying_scenario_leaves``) and the controller's model replicated (without a
+    model, sample 0's params stand in, unused)."""
     raw, impl = _key_parts(key)
-    leaves, treedef = jax.tree_util.tree_flatten(host.scenario)
-    flags = tuple(bool(np.any(np.asarray(x) != np.asarray(x)[:1])) for x in leaves)
+    treedef = jax.tree_util.tree_structure(host.scenario)
     fn, row, rep = _runner(plant, controller, config, stride, impl, model is None, treedef,
                            flags, devices)  # fmt: skip
     rows, shared = split_scenarios(host.scenario, flags)
@@ -329,6 +333,7 @@ def run_sweep(
         raise ValueError("devices is empty: give at least one device")
     check_spec(spec, params, scenario, config.noise_sigma)
     model = params if controller_model == "nominal" else None
+    flags = varying_scenario_leaves(spec, scenario)  # the rest is shared by every sample
     dtype = jnp.asarray(params.C_e).dtype
     chunk = plan_chunk(n, len(devices),
                        per_sample_bytes(plant, controller, params, gains, scenario, config),
@@ -351,7 +356,7 @@ def run_sweep(
                 compile_s += time.perf_counter() - t0
             validate_params(host.params)
             fn, args = _prepare(plant, controller, config, stride, key, devices, host, gains,
-                                model)  # fmt: skip
+                                model, flags)  # fmt: skip
             if c0 == 0:
                 t0 = time.perf_counter()
                 fn.lower(*args).compile()

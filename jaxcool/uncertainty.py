@@ -481,6 +481,11 @@ def _concrete(tree: Any) -> bool:
     return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))
 
 
+#: What the controller may know of a sampled plant (``controller_model`` of ``run_sweep`` and
+#: of a robust tuning's ``[risk]``): the nominal model, or each sample's own parameters.
+CONTROLLER_MODELS = ("nominal", "plant")
+
+
 def varying_scenario_leaves(spec: UncertaintySpec, scenario: Scenario) -> tuple[bool, ...]:
     """Which leaves of ``scenario`` (in ``jax.tree_util`` order) differ between samples of
     ``spec``: what ``apply`` writes, the ``values`` of a sampled profile and, in relative mode,

@@ -36,7 +36,7 @@ class RobustSpec:
     k: float = 1.0
     samples: int = 16
     failure_penalty: float = 10.0
-    controller_model: str = "nominal"  # "nominal" | "plant" (jaxcool.sweep.CONTROLLER_MODELS)
+    controller_model: str = "nominal"  # uncertainty.CONTROLLER_MODELS
     spec: Any = None  # jaxcool.uncertainty.UncertaintySpec (hashable)
     source: str = ""
 
@@ -45,7 +45,7 @@ def load_robust(path: str | Path) -> RobustSpec:
     """Read ``[risk]`` (measure, alpha, k, samples, failure_penalty, controller_model,
     uncertainty) from TOML."""
     from ..io.files import read_toml
-    from ..uncertainty import load_spec
+    from ..uncertainty import CONTROLLER_MODELS, load_spec
     from ._config import ConfigError
 
     data = read_toml(path)
@@ -61,10 +61,10 @@ def load_robust(path: str | Path) -> RobustSpec:
     measure = r.get("measure", "cvar")
     if measure not in MEASURES:
         raise ConfigError(f"{path}: risk.measure = {measure!r}; valid: {', '.join(MEASURES)}")
-    models = ("nominal", "plant")
     model = r.get("controller_model", "nominal")
-    if model not in models:
-        raise ConfigError(f"{path}: risk.controller_model = {model!r}; valid: {', '.join(models)}")
+    if model not in CONTROLLER_MODELS:
+        raise ConfigError(f"{path}: risk.controller_model = {model!r}; "
+                          f"valid: {', '.join(CONTROLLER_MODELS)}")  # fmt: skip
 
     def num(name: str, default: float, lo: float, hi: float, integer: bool = False) -> Any:
         v = r.get(name, default)
