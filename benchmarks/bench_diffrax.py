@@ -34,9 +34,9 @@ from common import (
 )
 from jax.flatten_util import ravel_pytree
 
-from jaxcool._params import cast
-from jaxcool._simulate import PAPER_NOISE_SIGMA
-from jaxcool.plants._base import Flows
+from jaxcool import cast
+from jaxcool import PAPER_NOISE_SIGMA
+from jaxcool.plants import Flows
 
 try:
     import diffrax

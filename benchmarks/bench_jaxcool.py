@@ -32,9 +32,8 @@ from common import (
 from jax.flatten_util import ravel_pytree
 
 import jaxcool as jc
-from jaxcool._metrics import init_accumulator
-from jaxcool._params import cast
-from jaxcool.plants._base import Flows
+from jaxcool import cast
+from jaxcool.plants import Flows
 
 _BACKEND_COMPILE = "/jax/core/compile/backend_compile_duration"
 _compiles = {"n": 0}
@@ -199,7 +198,7 @@ def reverse_memory_estimate_MB(loop: Loop, batch: int) -> float:
     z = jnp.zeros((), dt)
     carry = (loop.plant.init_state(cast(loop.params, dt), loop.scenario.init, dt),
              Flows(z, z, z, z), loop.ctrl.init_state(loop.params, loop.gains, dt),
-             init_accumulator(dt), jnp.zeros((), jnp.int32))  # fmt: skip
+             jc.init_accumulator(dt), jnp.zeros((), jnp.int32))  # fmt: skip
     nbytes = sum(x.nbytes for x in jax.tree_util.tree_leaves(carry))
     n_blocks = loop.n_samples // loop.config.save_every
     return nbytes * n_blocks * batch / 2**20

@@ -31,7 +31,7 @@ from common import (
     max_abs_diff,
 )
 
-from jaxcool._params import cast
+from jaxcool import cast
 from jaxcool.plants import PlantState
 
 

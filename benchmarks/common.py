@@ -1,8 +1,8 @@
 """The closed loop every benchmark runs, and the measuring helpers they share.
 
 One setup for every peer: plant ``hydraulic``, controller ``backstepping`` with its default
-gains, scenario ``paper-test2`` (its duration overridable, the settling time capped at half of
-it, and the scenario's omega_po applied to the parameters, as ``jaxcool simulate`` does), a 5 ms
+gains, scenario ``paper-test2`` (its duration overridable; ``jaxcool.resolve`` caps the settling
+time and applies the scenario's omega_po, as for ``jaxcool simulate``), a 5 ms
 control period and the plant's default sub-step (40 RK4 sub-steps of 0.125 ms).
 
 A batch is a Monte Carlo sweep over keys *and* parameters: C_e, C_r and M2 are scaled by
@@ -27,7 +27,6 @@ import numpy as np
 
 import jaxcool as jc
 from jaxcool._actuator import clip_opening
-from jaxcool._params import cast
 from jaxcool._simulate import _noisy
 from jaxcool.plants._base import Disturbance
 
@@ -73,17 +72,10 @@ class Loop:
 
 def make_loop(duration: float | None = None, noise: bool = True) -> Loop:
     """The benchmark's closed loop; ``duration`` overrides paper-test2's 600 s."""
-    plant, ctrl = jc.get_plant(PLANT), jc.get_controller(CONTROLLER)
-    scen = jc.get_scenario(SCENARIO)
-    if duration is not None:
-        scen = dataclasses.replace(scen, duration=float(duration),
-                                   settle=min(scen.settle, duration / 2))  # fmt: skip
-    params = jc.bench()
-    if scen.omega_po is not None:
-        params = dataclasses.replace(params, omega_po=scen.omega_po)
-    config = jc.SimConfig(control_dt=CONTROL_DT, save_every=SAVE_EVERY, noise=noise,
-                          checkpoint=True)  # fmt: skip
-    return Loop(plant, ctrl, scen, config, params, ctrl.default_gains())
+    st = jc.resolve(PLANT, CONTROLLER, "bench", SCENARIO, duration=duration,
+                    sim={"control_dt": CONTROL_DT, "save_every": SAVE_EVERY, "noise": noise,
+                         "checkpoint": True})  # fmt: skip
+    return Loop(st.plant, st.controller, st.scenario, st.sim, st.params, st.gains)
 
 
 def perturbation(batch: int) -> np.ndarray:
@@ -96,7 +88,7 @@ def perturbation(batch: int) -> np.ndarray:
 
 def batch_params(loop: Loop, batch: int, dtype: Any) -> Any:
     """A ``PlantParams`` with every leaf of shape (batch,) in ``dtype``."""
-    p = cast(loop.params, dtype)
+    p = jc.cast(loop.params, dtype)
     p = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (batch,)), p)
     f = perturbation(batch)
     changes = {name: getattr(p, name) * jnp.asarray(f[:, i], dtype) for i, name in

@@ -23,10 +23,10 @@ import jax, numpy as np
 jax.config.update("jax_enable_x64", True)
 import jaxcool as jc
 from jaxcool.sweep import run_sweep
-from jaxcool.tuning._problem import scenario_params
+from jaxcool import scenario_params
 from jaxcool.uncertainty import load_spec
 n, duration = int(sys.argv[1]), float(sys.argv[2])
-sc = dataclasses.replace(jc.get_scenario("paper-test2"), duration=duration, settle=duration / 3)
+sc = jc.shorten(jc.get_scenario("paper-test2"), duration, settle=duration / 3)
 c = jc.get_controller("backstepping")
 r = run_sweep(jc.get_plant("hydraulic"), c, scenario_params(jc.bench(), sc), c.default_gains(),
               sc, load_spec(), n, jax.random.PRNGKey(1), chunk=n, progress=False)

@@ -19,9 +19,8 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 
 import jaxcool as jc  # noqa: E402
-from jaxcool._params import cast  # noqa: E402
+from jaxcool import cast, reduced_f_M  # noqa: E402
 from jaxcool.controllers import ConstantGains  # noqa: E402
-from jaxcool.plants._paper import reduced_f_M  # noqa: E402
 
 
 def sim(plant, ctrl, p, g, s, **cfg):
@@ -33,7 +32,7 @@ def sim(plant, ctrl, p, g, s, **cfg):
 def main():
     p = jc.bench()
     print("1. hydraulic, fan spin-up, 1 s: error vs 80 sub-steps")
-    s = dataclasses.replace(jc.get_scenario("paper-fig3"), duration=1.0)
+    s = jc.shorten(jc.get_scenario("paper-fig3"), 1.0)
     g = jc.get_controller("open-loop").default_gains()
     ref = sim("hydraulic", "open-loop", p, g, s, substeps=80).final_state
     for n in (1, 2, 4, 20, 40):
@@ -51,7 +50,7 @@ def main():
               f"dP_Lf {float(fs.P_Lf - ref.P_Lf):+.2e} Pa")
 
     print("2. 4x finer sub-step, first 400 s of paper-fig3 (constant openings)")
-    s = dataclasses.replace(jc.get_scenario("paper-fig3"), duration=400.0)
+    s = jc.shorten(jc.get_scenario("paper-fig3"), 400.0)
     for plant in ("paper", "hydraulic", "hydraulic+valves"):
         if plant == "paper":
             fp, Mp = reduced_f_M(35.0, p.pump)

@@ -52,8 +52,7 @@ EVAL_SEED = 2026
 
 
 def robust(runs: Path, nominal: dict, iterations: int, lr: float) -> dict:
-    from jaxcool.tuning import load_config
-    from jaxcool.tuning._robust import run_robust
+    from jaxcool.tuning import load_config, run_robust
 
     cfg = load_config(TUNE_CFG)
     init = {k: v for k, v in nominal["gains"].items() if k in cfg.tune}
@@ -73,7 +72,7 @@ def robust(runs: Path, nominal: dict, iterations: int, lr: float) -> dict:
 def _setup() -> tuple:
     """What every step shares: the risk config's spec, the hydraulic plant, the backstepping
     controller, paper-test2 and its nominal parameters."""
-    from jaxcool.tuning._problem import scenario_params
+    from jaxcool import scenario_params
 
     sc = jc.get_scenario("paper-test2")
     return (load_risk().spec, jc.get_plant("hydraulic"), jc.get_controller("backstepping"), sc,
@@ -249,7 +248,7 @@ def scipy_loop(gains: dict, n_samples: int = 3, horizon: float = 5.0) -> dict:
     for i in range(n_samples):
         p_i = jax.tree_util.tree_map(lambda x, i=i: x[i], batch.params)
         s_i = jax.tree_util.tree_map(lambda x, i=i: x[i], batch.scenario)
-        s_i = dataclasses.replace(s_i, duration=horizon, settle=min(s_i.settle, horizon / 2))
+        s_i = jc.shorten(s_i, horizon)
         loop = dataclasses.replace(base, params=p_i, scenario=s_i, gains=g)
         r = scipy_case({"horizon": horizon, "full_horizon": 600.0, "methods": ["Radau", "RK45"]},
                        loop=loop)  # fmt: skip
@@ -397,7 +396,7 @@ def speed_section(res: dict, n: int) -> list[str]:
 
 
 def load_risk() -> Any:
-    from jaxcool.tuning._robust import load_robust
+    from jaxcool.tuning import load_robust
 
     return load_robust(RISK_CFG)
 

@@ -57,7 +57,7 @@ def gradcheck() -> dict:
     rows = []
     for ctrl_name, plant, tune, scn, dur, h in cases:
         ctrl = jc.get_controller(ctrl_name)
-        sc = dataclasses.replace(jc.get_scenario(scn), duration=dur, settle=dur / 4)
+        sc = jc.shorten(jc.get_scenario(scn), dur, settle=dur / 4)
         prob = Problem(plant=jc.get_plant(plant), controller=ctrl,
                        sim=jc.SimConfig(save_every=10), tune=tune)  # fmt: skip
         data = Data(params=jc.bench(), scenarios=(sc,), scenario_weights=jnp.ones(1),
@@ -84,12 +84,12 @@ import json, resource, sys, time, dataclasses, jax
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp, jaxcool as jc
 from jaxcool.tuning import CostWeights, Data, Problem, objective, value_and_grad
-from jaxcool.tuning._problem import scenario_params
+from jaxcool import scenario_params
 mode, dur = sys.argv[1], float(sys.argv[2])
 ctrl = jc.get_controller("backstepping")
 sc = jc.get_scenario("paper-test2")
 if dur < sc.duration:
-    sc = dataclasses.replace(sc, duration=dur, settle=dur / 4)
+    sc = jc.shorten(sc, dur, settle=dur / 4)
 prob = Problem(plant=jc.get_plant("hydraulic"), controller=ctrl, sim=jc.SimConfig(),
                tune=("K_e", "K_r", "K_p", "K_f"))
 data = Data(params=jc.bench(), scenarios=(sc,), scenario_weights=jnp.ones(1),
@@ -124,8 +124,7 @@ def gradcost() -> dict:
 
 # ---- tune / pareto -------------------------------------------------------------------------
 def tune(runs: Path) -> dict:
-    from jaxcool.io.tuning_files import run_tune
-    from jaxcool.tuning import load_config
+    from jaxcool.tuning import load_config, run_tune
 
     out = runs / "tune-test2"
     resume = (out / "checkpoint" / "state.npz").exists()
@@ -138,7 +137,7 @@ def tune(runs: Path) -> dict:
 
 
 def pareto(runs: Path) -> dict:
-    from jaxcool.io.pareto_files import run_pareto
+    from jaxcool.tuning import run_pareto
 
     out = runs / "pareto-test2"
     resume = all((out / c / "checkpoint" / "state.npz").exists() for c in ("backstepping", "pid"))
@@ -155,7 +154,7 @@ def _csv(path: Path):  # noqa: ANN202
 
 # ---- heldout -------------------------------------------------------------------------------
 def heldout(tuned: dict) -> dict:
-    from jaxcool.tuning._problem import scenario_params
+    from jaxcool import scenario_params
 
     ctrl = jc.get_controller("backstepping")
     plant = jc.get_plant("hydraulic")
@@ -180,9 +179,7 @@ def dfree(budget_iters: int = 15) -> dict:
     noise key for every method; the budget is the gradient run's cost in forward runs."""
     import scipy.optimize as so
 
-    from jaxcool.tuning import load_config
-    from jaxcool.tuning._problem import objective, value_and_grad
-    from jaxcool.tuning._run import build
+    from jaxcool.tuning import build, load_config, objective, value_and_grad
 
     cfg = load_config(TUNE_CFG)
     cfg = dataclasses.replace(cfg, scenarios=(dataclasses.replace(cfg.scenarios[0], duration=120.0,
@@ -204,7 +201,7 @@ def dfree(budget_iters: int = 15) -> dict:
     # gradient: the tuner's optimiser, a fixed key (the same objective the others see)
     import optax
 
-    from jaxcool.tuning._optimize import OptimizerSpec, make_optimizer
+    from jaxcool.tuning import OptimizerSpec, make_optimizer
 
     opt = make_optimizer(OptimizerSpec.of(cfg))
     st = opt.init(th0)

@@ -33,4 +33,15 @@ from .plants import Plant as Plant
 from .plants import PlantState as PlantState
 from .plants import get_plant as get_plant
 
+from ._metrics import init_accumulator as init_accumulator
+from ._params import cast as cast
+from ._pytree import stack as stack
+from ._simulate import PAPER_NOISE_SIGMA as PAPER_NOISE_SIGMA
+from .plants._paper import reduced_f_M as reduced_f_M
+from .setup import Study as Study
+from .setup import quadratic_loads as quadratic_loads
+from .setup import resolve as resolve
+from .setup import scenario_params as scenario_params
+from .setup import shorten as shorten
+
 __version__ = "0.1.0"

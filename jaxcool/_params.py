@@ -99,7 +99,7 @@ class PlantParams:
 # (lo, hi, lo_open, hi_open): lo < x (open) or lo <= x (closed).
 _POS = (0.0, math.inf, True, True)
 _NONNEG = (0.0, math.inf, False, True)
-_RANGES: dict[str, tuple[str, tuple[float, float, bool, bool]]] = {
+RANGES: dict[str, tuple[str, tuple[float, float, bool, bool]]] = {
     "C_e": ("J/K", _POS),
     "C_r": ("J/K", _POS),
     "M1": ("W/(K*rad/s)", _POS),
@@ -139,7 +139,7 @@ _RANGES: dict[str, tuple[str, tuple[float, float, bool, bool]]] = {
 }
 
 
-def _range_text(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
+def range_text(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
     return f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
 
 
@@ -155,7 +155,7 @@ def check_value(path: str, value: Any, spec: tuple[float, float, bool, bool], un
         shown = float(arr[bad].flat[0])
         raise ValueError(
             f"parameter '{path}' = {shown:g} {unit} is invalid: it must be finite and in "
-            f"{_range_text(lo, hi, lo_open, hi_open)} {unit}"
+            f"{range_text(lo, hi, lo_open, hi_open)} {unit}"
         )
 
 
@@ -177,7 +177,7 @@ def validate_params(params: PlantParams) -> PlantParams:
     for path, name, value in _walk(params):
         if isinstance(value, jax.core.Tracer):
             raise TypeError("validate_params needs concrete values; call it outside jit")
-        unit, spec = _RANGES[name]
+        unit, spec = RANGES[name]
         check_value(path, value, spec, unit)
     po = np.asarray(params.omega_po, dtype=float)
     pmax = np.asarray(params.omega_p_max, dtype=float)
@@ -201,7 +201,7 @@ def validate_params(params: PlantParams) -> PlantParams:
 
 
 def bench() -> PlantParams:
-    """The physically consistent SI set (``docs/parameters.md``; paper-audit notes §2.3).
+    """The physically consistent SI set (``docs/parameters.md`` §3).
 
     Printed Table 2 values are kept where their unit reading is plausible; the rest are repaired
     with the reason given beside each value. At Q_in = 12 kW, Q_o = 0, T_inf = 300 K this gives
@@ -255,7 +255,7 @@ def bench() -> PlantParams:
 def paper_printed() -> PlantParams:
     """Table 2 converted literally, every value in the unit printed beside it.
 
-    It is physically inconsistent (paper-audit notes §2.2): 2106 L/min of coolant at 35 rad/s,
+    It is physically inconsistent (docs/parameters.md §2.2): 2106 L/min of coolant at 35 rad/s,
     2 ms thermal time constants, 4.5 kW of pump load torque. It exists so users can see that.
     """
     cm, cm2, cm3 = 1e-2, 1e-4, 1e-6

@@ -11,6 +11,7 @@ import dataclasses
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 
 
 def static_field(**kwargs: Any) -> Any:
@@ -32,3 +33,12 @@ def pytree_dataclass(cls: type) -> type:
 def replace(obj: Any, **changes: Any) -> Any:
     """``dataclasses.replace`` re-exported so callers need not import dataclasses."""
     return dataclasses.replace(obj, **changes)
+
+
+def stack(trees: Any) -> Any:
+    """Stack equal-structure pytrees (parameter sets, gains, scenarios) along a new leading
+    axis, for ``jax.vmap``: ``simulate`` vmapped over ``stack([bench(), other])``."""
+    trees = list(trees)
+    if not trees:
+        raise ValueError("stack: give at least one pytree")
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)

@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
 
 from ._params import check_value
+from .io.files import read_toml
 from ._pytree import pytree_dataclass, static_field
 
 
@@ -42,9 +44,7 @@ def interp_knots(t: Any, times: Any, values: Any) -> Any:
     """Piecewise-linear through (times, values), held at the end values outside them: the
     formula of ``jnp.interp`` (equal to rounding; tested). The segment is found by comparing
     ``t`` with every knot instead of a binary search: a profile has a handful of knots, and the
-    search runs at every RK4 stage. On a sweep of 256 samples x 30 s
-    (``benchmarks/sweep_devices.py --counts 0,2``) it took 6.1 s / 3.0 s on 1 / 2 devices
-    against 6.8 s / 3.9 s with ``jnp.interp`` put back."""
+    search runs at every RK4 stage (``benchmarks/sweep_devices.py`` measures the sweep)."""
     times, values = jnp.asarray(times), jnp.asarray(values)
     t = jnp.asarray(t, jnp.result_type(times, values, t, float))
     n = times.shape[-1]
@@ -112,7 +112,7 @@ class Scenario:
 
 
 # ---------------------------------------------------------------------------------------------
-# The paper's tests. Every assumption beyond the text is stated (paper-audit notes §5.2).
+# The paper's tests. Every assumption beyond the text is stated (docs/scenarios.md §2-§5).
 
 
 def paper_fig3() -> Scenario:
@@ -120,7 +120,7 @@ def paper_fig3() -> Scenario:
 
     The text fixes Q_in in [10, 24] kW with a rise at t = 300 s and significant drops near
     t = 1000 s and 1700 s, Q_o in [0, 15] kW, T_e(0) = 313.7 K, T_r(0) = 310.9 K, omega_po = 35.
-    Assumed (GUESS, notes §5.2): Q_in = 10 / 24 / 17 / 10 kW from 0 / 300 / 1000 / 1700 s;
+    Assumed (docs/scenarios.md §3.3): Q_in = 10 / 24 / 17 / 10 kW from 0 / 300 / 1000 / 1700 s;
     Q_o = 0 / 15 / 5 / 0 kW on the same phases (Q_o >= 9.3 kW is needed while Q_in = 24 kW, or
     no fan of this bench can hold 322 K); T_inf = 300 K; duration 2500 s; omega_p(0) = omega_po,
     omega_f(0) = 0; eta_ess measured after 200 s.
@@ -234,8 +234,11 @@ SCENARIOS = {
 }
 
 
-def get_scenario(name: str) -> Scenario:
-    """A bundled scenario by name (``jaxcool list`` shows them)."""
+def get_scenario(name: str | Path) -> Scenario:
+    """A bundled scenario by name (``jaxcool list`` shows them), or a scenario TOML file
+    (``docs/scenarios.md``)."""
+    if str(name).endswith(".toml"):
+        return scenario_from_dict(read_toml(name))
     try:
         return SCENARIOS[name]()
     except KeyError:
@@ -248,13 +251,13 @@ def get_scenario(name: str) -> Scenario:
 # ---------------------------------------------------------------------------------------------
 # TOML scenarios.
 
-_SIGNAL_UNITS = {"Q_in": ("W", (0.0, 1e6)), "Q_o": ("W", (0.0, 1e6)),
+SIGNAL_UNITS = {"Q_in": ("W", (0.0, 1e6)), "Q_o": ("W", (0.0, 1e6)),
                  "T_inf": ("K", (200.0, 400.0)), "T_ed": ("K", (250.0, 420.0))}  # fmt: skip
 
 
 def _profile_from_dict(name: str, spec: Any) -> Profile:
     """``spec`` is a number, or a table with ``times``/``values`` and/or a sinusoid."""
-    unit, (lo, hi) = _SIGNAL_UNITS[name]
+    unit, (lo, hi) = SIGNAL_UNITS[name]
     where = f"scenario.{name}"
     if isinstance(spec, (int, float)) and not isinstance(spec, bool):
         check_value(where, spec, (lo, hi, False, False), unit)

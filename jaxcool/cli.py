@@ -15,6 +15,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+# Modules that load jax (and matplotlib) are imported inside the commands: `jaxcool --help`
+# and argument errors then answer at once, and `sweep` sets XLA_FLAGS before jax starts.
+
 EXIT_BAD_INPUT = 2
 
 
@@ -35,58 +38,13 @@ def _parse_assignments(items: list[str] | None, what: str) -> dict[str, float]:
     return out
 
 
-def resolve_params(spec: str, overrides: dict[str, float], load: str | None = None) -> Any:
-    """A parameter set name or TOML file (``base = "bench"`` + tables), then ``--set`` values."""
-    from . import _params
-    from .io.files import read_toml
-
-    if spec.endswith(".toml"):
-        data = read_toml(spec)
-        base = data.pop("base", "bench")
-        params = _params.with_overrides(_params.get_params(base), data)
-    else:
-        params = _params.get_params(spec)
-    if load == "quadratic":
-        params = quadratic_loads(params)
-    return _params.with_overrides(params, overrides)
-
-
-def quadratic_loads(params: Any) -> Any:
-    """Replace constant load torques by T_L2 * omega^2 with the same torque at a nominal speed
-    (pump at 42 rad/s, fan at 155 rad/s: the bench set's operating point at 12 kW)."""
-    from ._pytree import replace
-
-    def q(motor: Any, omega_nom: float) -> Any:
-        return replace(motor, T_L0=0.0 * motor.T_L0, T_L2=motor.T_L0 / omega_nom**2)
-
-    return replace(params, pump=q(params.pump, 42.0), fan=q(params.fan, 155.0))
-
-
-def resolve_scenario(spec: str) -> Any:
-    from ._scenario import get_scenario, scenario_from_dict
-    from .io.files import read_toml
-
-    if spec.endswith(".toml"):
-        return scenario_from_dict(read_toml(spec))
-    return get_scenario(spec)
-
-
-def resolve_gains(controller: Any, overrides: dict[str, float]) -> Any:
-    gains = controller.default_gains()
-    if not overrides:
-        return gains
-    names = [f.name for f in dataclasses.fields(gains)]
-    for k, v in overrides.items():
-        if k not in names:
-            raise InputError(
-                f"unknown gain '{k}' for controller '{controller.name}'; valid: {', '.join(names)}"
-            )
-        if not math.isfinite(v):
-            raise InputError(f"gain '{k}' = {v} must be finite")
-    return dataclasses.replace(gains, **overrides)
+def _notify(notices: Any) -> None:
+    for note in notices:
+        print(f"note: {note}", file=sys.stderr)
 
 
 def cmd_list(args: argparse.Namespace) -> int:
+    # deferred: the registries load jax
     from ._params import PARAM_SETS
     from ._scenario import SCENARIOS
     from .controllers import CONTROLLERS
@@ -110,6 +68,7 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    # deferred: these load jax and matplotlib
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -117,32 +76,22 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from . import _params
     from ._metrics import metrics, status
     from ._scenario import scenario_to_dict
-    from ._simulate import SimConfig, hydraulic_power, simulate
-    from .controllers import get_controller
+    from ._simulate import hydraulic_power, simulate
     from .io.files import dumps_toml, to_python, trajectory_arrays, write_json
     from .io.plots import plot_run
-    from .plants import get_plant
+    from .setup import resolve
 
-    plant = get_plant(args.plant)
-    controller = get_controller(args.controller)
-    if getattr(controller, "physical_plants_only", False) and plant.name == "paper":
-        raise InputError(
-            f"controller '{controller.name}' is defined for the physical plants (hydraulic, "
-            "hydraulic+valves): on the 'paper' plant the valve input acts on the speed with the "
-            "opposite sign (eq. 14), so its pump and fan loops run away"
-        )
-    params = resolve_params(args.params, _parse_assignments(args.set, "set"), args.load)
-    scenario = resolve_scenario(args.scenario)
-    if args.duration is not None:
-        if not (math.isfinite(args.duration) and args.duration > 0):
-            raise InputError(f"--duration {args.duration} must be a positive number of seconds")
-        scenario = dataclasses.replace(scenario, duration=args.duration,
-                                       settle=min(scenario.settle, args.duration / 2))  # fmt: skip
-    if scenario.omega_po is not None and "omega_po" not in (args.set or []):
-        params = dataclasses.replace(params, omega_po=scenario.omega_po)
-    gains = resolve_gains(controller, _parse_assignments(args.gain, "gain"))
-    config = SimConfig(noise=not args.no_noise, save_every=args.save_every,
-                       substeps=args.substeps)  # fmt: skip
+    study = resolve(args.plant, args.controller, args.params, args.scenario,
+                    overrides=_parse_assignments(args.set, "set"),
+                    gains=_parse_assignments(args.gain, "gain"), load=args.load,
+                    duration=args.duration,
+                    sim={"noise": not args.no_noise, "save_every": args.save_every,
+                         "substeps": args.substeps},
+                    names={"controller": "--controller", "duration": "--duration",
+                           "gains": "--gain"})  # fmt: skip
+    _notify(study.notices)
+    plant, controller, params, gains, scenario = study.loop
+    config = study.sim
     dtype = jnp.float32 if args.float32 else jnp.float64
     params_d = _params.cast(params, dtype)
     key = jax.random.PRNGKey(args.seed)
@@ -173,14 +122,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     title = f"{scenario.name} | {plant.name} | {controller.name} | {args.params}"
     plot_run(arrays, power, out, title)
 
-    ok = "finite" if result["status"]["finite"] else (
-        f"NOT FINITE from sample {result['status']['first_nonfinite_sample']}")
+    sound = bool(st.get("sound", st["finite"]))
+    first = st.get("first_bad_sample", st.get("first_nonfinite_sample"))
+    ok = "finite" if sound else f"NOT SOUND from sample {int(first)}"
     print(f"{title}: {scenario.duration:g} s simulated in {wall:.1f} s ({ok})")
     print(f"  eta_ess = {result['eta_ess_K']:.3f} K  rms = {result['rms_error_K']:.3f} K  "
           f"peak = {result['peak_error_K']:.3f} K  P_sys = {result['p_sys_W']:.1f} W  "
           f"saturated {100 * result['saturation_fraction']:.1f} % of samples")  # fmt: skip
     print(f"  results in {out}/")
-    return 0 if result["status"]["finite"] else 1
+    return 0 if sound else 1
 
 
 def _print_tuning(summary: dict[str, Any], out: Path) -> None:
@@ -196,25 +146,21 @@ def _print_tuning(summary: dict[str, Any], out: Path) -> None:
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
-    from .io.tuning_files import run_tune
-    from .tuning import load_config
+    # deferred: tuning loads jax
+    from .tuning import load_config, run_robust, run_tune
 
     cfg = load_config(args.config)
     if args.iterations is not None:
         if args.iterations < 1:
-            raise InputError(f"--iterations {args.iterations} must be >= 1")
+            raise InputError(f"--iterations {args.iterations} must be an integer >= 1")
         cfg = dataclasses.replace(cfg, iterations=args.iterations)
-    if args.robust:
-        from .tuning._robust import run_robust
-
-        out = Path(args.out)
-        summary = run_robust(cfg, args.robust, out, resume=args.resume,
-                             progress=not args.no_progress)  # fmt: skip
-        _print_tuning(summary, out)
-        return 0
     out = Path(args.out)
+    progress = not args.no_progress
     try:
-        summary = run_tune(cfg, out, resume=args.resume, progress=not args.no_progress)
+        if args.robust:
+            summary = run_robust(cfg, args.robust, out, resume=args.resume, progress=progress)
+        else:
+            summary = run_tune(cfg, out, resume=args.resume, progress=progress)
     except KeyboardInterrupt:
         return 130
     _print_tuning(summary, out)
@@ -222,7 +168,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 
 def cmd_pareto(args: argparse.Namespace) -> int:
-    from .io.pareto_files import run_pareto
+    # deferred: tuning loads jax
+    from .tuning import run_pareto
 
     out = Path(args.out)
     try:
@@ -240,6 +187,7 @@ def cmd_pareto(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
+    # deferred: the reproductions load jax
     from .reproduce import reproduce
 
     out = Path(args.out)
@@ -252,13 +200,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def _one_host_device_per_core() -> None:
     """Before JAX starts its backends: make one CPU device per core, unless XLA_FLAGS already
     sets the count. XLA runs a vmapped batch on one CPU device on about one core, so the sweep
-    shards its samples over these devices (on 2 cores about 2x faster than one device:
-    ``python benchmarks/sweep_devices.py --counts 0,2``). On a GPU machine the GPUs stay the
-    default devices."""
+    shards its samples over these devices (``python benchmarks/sweep_devices.py --counts 0,2``
+    measures the gain). On a GPU machine the GPUs stay the default devices."""
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" in flags:
         return
-    try:
+    try:  # deferred: a private JAX hook, asked without starting a backend
         from jax._src import xla_bridge
 
         started = xla_bridge.backends_are_initialized()
@@ -271,50 +218,35 @@ def _one_host_device_per_core() -> None:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     _one_host_device_per_core()
+    # deferred: after XLA_FLAGS is set, these load jax
     import jax
     import jax.numpy as jnp
 
     from . import _params
-    from ._scenario import scenario_from_dict, scenario_to_dict
-    from ._simulate import SimConfig
-    from .controllers import get_controller
+    from ._scenario import scenario_to_dict
     from .io.files import to_python
-    from .plants import get_plant
+    from .setup import resolve
     from .sweep import SUMMARY_METRICS, read_sweep_config, run_sweep, write_sweep
     from .uncertainty import load_spec, spec_to_dict
 
     cfg = read_sweep_config(args.config)
-    spec = load_spec(args.uncertainty) if args.uncertainty else cfg["uncertainty"]
-    n = args.n if args.n is not None else cfg["n"]
+    spec = load_spec(args.uncertainty) if args.uncertainty else cfg.uncertainty
+    n = args.n if args.n is not None else cfg.n
     if n is None:
         raise InputError("give the number of samples with --n N (or n = N in the config)")
-    seed = args.seed if args.seed is not None else cfg["seed"]
+    seed = args.seed if args.seed is not None else cfg.seed
     for flag, v in (("--n", n), ("--chunk", args.chunk), ("--devices", args.devices)):
         if v is not None and v < 1:
             raise InputError(f"{flag} {v} must be an integer >= 1")
-    plant = get_plant(cfg["plant"])
-    controller = get_controller(cfg["controller"])
-    if getattr(controller, "physical_plants_only", False) and plant.name == "paper":
-        raise InputError(f"controller '{controller.name}' is defined for the physical plants "
-                         "(hydraulic, hydraulic+valves), not 'paper'")  # fmt: skip
-    params = resolve_params(cfg["params"], {}, cfg["load"])
-    sc = cfg["scenario"]
-    scenario = scenario_from_dict(sc) if isinstance(sc, dict) else resolve_scenario(sc)
-    duration = args.duration if args.duration is not None else cfg["duration"]
-    if duration is not None:
-        if not (math.isfinite(duration) and duration > 0):
-            raise InputError(f"--duration {duration} must be a positive number of seconds")
-        scenario = dataclasses.replace(scenario, duration=float(duration),
-                                       settle=min(scenario.settle, duration / 2))  # fmt: skip
-    if cfg["settle"] is not None:
-        if cfg["settle"] >= scenario.duration:
-            raise InputError(f"sweep config 'settle' = {cfg['settle']} s must be below the "
-                             f"duration {scenario.duration:g} s")  # fmt: skip
-        scenario = dataclasses.replace(scenario, settle=float(cfg["settle"]))
-    if scenario.omega_po is not None:
-        params = dataclasses.replace(params, omega_po=scenario.omega_po)
-    gains = resolve_gains(controller, cfg["gains"])
-    config = SimConfig(noise=cfg["noise"], **cfg["sim"])
+    src = cfg.source or None
+    study = resolve(cfg.plant, cfg.controller, cfg.params, cfg.scenario, gains=cfg.gains,
+                    load=cfg.load, settle=cfg.settle, sim={"noise": cfg.noise, **cfg.sim},
+                    duration=args.duration if args.duration is not None else cfg.duration,
+                    source=src,
+                    names={"duration": "--duration"} if args.duration is not None else None)
+    _notify(study.notices)
+    plant, controller, params, gains, scenario = study.loop
+    config = study.sim
     devices = jax.local_devices()
     if args.devices is not None:
         if args.devices > len(devices):
@@ -327,15 +259,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     result = run_sweep(plant, controller, params_d, gains, scenario, spec, n,
                        jax.random.PRNGKey(seed), config, chunk=args.chunk, devices=devices,
-                       progress=not args.no_progress, envelope_points=cfg["envelope_points"],
+                       progress=not args.no_progress, envelope_points=cfg.envelope_points,
                        grad_worst=args.grad_worst,
-                       controller_model=cfg["controller_model"])  # fmt: skip
+                       controller_model=cfg.controller_model)  # fmt: skip
     wall = time.perf_counter() - t0
     config_out = {
-        "description": cfg["description"], "plant": plant.name, "controller": controller.name,
-        "params_name": cfg["params"], "load": cfg["load"], "n": n, "seed": seed,
+        "description": cfg.description, "plant": plant.name, "controller": controller.name,
+        "params_name": cfg.params, "load": cfg.load, "n": n, "seed": seed,
         "chunk": result.info["chunk"], "devices": len(devices), "noise": config.noise,
-        "controller_model": cfg["controller_model"],
+        "controller_model": cfg.controller_model,
         "sim": {k: v for k, v in dataclasses.asdict(config).items() if v is not None},
         "gains": to_python(dataclasses.asdict(gains)) if dataclasses.is_dataclass(gains) else {},
         "params": _params.to_dict(params), "scenario": scenario_to_dict(scenario),
@@ -345,7 +277,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     summary = write_sweep(result, out, config_out, plots=not args.no_plots)
 
     info = result.info
-    print(f"sweep {scenario.name} | {plant.name} | {controller.name} | {cfg['params']}: {n} "
+    print(f"sweep {scenario.name} | {plant.name} | {controller.name} | {cfg.params}: {n} "
           f"samples ({summary['n_failed']} failed) in {wall:.1f} s (compile "
           f"{info['compile_s']:.1f} s), {info['devices']} device(s), chunks of {info['chunk']}")  # fmt: skip
     for name in SUMMARY_METRICS:
@@ -437,7 +369,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     # The command line chooses the precision once, at start-up; the library never does.
-    import jax
+    import jax  # deferred: --help and argument errors need no jax
 
     jax.config.update("jax_enable_x64", not getattr(args, "float32", False))
     try:

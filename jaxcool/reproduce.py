@@ -10,7 +10,6 @@ paper's sensor noise, seed 0.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from pathlib import Path
 from typing import Any
@@ -20,10 +19,10 @@ import numpy as np
 
 from . import _params
 from ._metrics import metrics, status
-from ._scenario import get_scenario
-from ._simulate import SimConfig, simulate
-from .controllers import get_controller
-from .plants import get_plant
+from ._simulate import simulate
+from .io.files import write_json
+from .io.plots_paper import plot_study
+from .setup import resolve
 
 STUDIES = ("fig3", "test1", "test2", "table3")
 
@@ -31,15 +30,12 @@ STUDIES = ("fig3", "test1", "test2", "table3")
 def run_case(plant: str, controller: str, scenario: str, params: Any = None, gains: Any = None,
              seed: int = 0) -> dict[str, Any]:  # fmt: skip
     """One closed-loop run; returns the saved signals (every 0.5 s) and the metrics."""
-    p = _params.bench() if params is None else params
-    s = get_scenario(scenario)
-    if s.omega_po is not None:
-        p = dataclasses.replace(p, omega_po=s.omega_po)
-    ctrl = get_controller(controller)
-    g = ctrl.default_gains() if gains is None else gains
+    st = resolve(plant, controller, "bench" if params is None else params, scenario,
+                 sim={"save_every": 100})  # fmt: skip
+    s, g = st.scenario, st.gains if gains is None else gains
     t0 = time.perf_counter()
-    tr = jax.block_until_ready(simulate(get_plant(plant), ctrl, _params.cast(p, np.float64), g,
-                                        s, jax.random.PRNGKey(seed), SimConfig(save_every=100)))
+    tr = jax.block_until_ready(simulate(st.plant, st.controller, _params.cast(st.params, np.float64),
+                                        g, s, jax.random.PRNGKey(seed), st.sim))  # fmt: skip
     wall = time.perf_counter() - t0
     m = {k: float(v) for k, v in metrics(tr).items()}
     sig = {k: np.asarray(v) for k, v in dict(
@@ -66,8 +62,6 @@ def _within(ours: float, paper: float, rel: float) -> str:
 def study_table3(out: Path) -> tuple[list[str], dict[str, Any]]:
     """Fig. 5 / Table 3 on the hydraulic plant: backstepping (corrected), PID, PWM; and the
     published law with the printed gains, literally."""
-    from .io.plots_paper import plot_study
-
     paper = {"backstepping": (0.7, 165.2), "pid": (1.2, 160.5), "pwm": (2.2, 127.9)}
     runs = {name: run_case("hydraulic", name, "paper-test2") for name in paper}
     rows = []
@@ -130,8 +124,6 @@ def study_table3(out: Path) -> tuple[list[str], dict[str, Any]]:
 def study_fig3(out: Path) -> tuple[list[str], dict[str, Any]]:
     """Sec. 5.1 / Fig. 3: the published law on the paper plant; the corrected one on the
     physical plant for comparison."""
-    from .io.plots_paper import plot_study
-
     runs = {"backstepping-paper on paper": run_case("paper", "backstepping-paper", "paper-fig3"),
             "backstepping on hydraulic": run_case("hydraulic", "backstepping", "paper-fig3")}
     plot_study(runs, out / "fig3.png", "paper-fig3 (Fig. 3)", disturbances=True)
@@ -158,8 +150,6 @@ def study_fig3(out: Path) -> tuple[list[str], dict[str, Any]]:
 
 def study_test1(out: Path) -> tuple[list[str], dict[str, Any]]:
     """Sec. 5.2 / Fig. 4 on the hydraulic plant with the corrected backstepping."""
-    from .io.plots_paper import plot_study
-
     r = run_case("hydraulic", "backstepping", "paper-test1")
     plot_study({"backstepping": r}, out / "fig4.png", "paper-test1 (Fig. 4)", disturbances=True)
     m, t = r["metrics"], r["t"]
@@ -181,8 +171,6 @@ def study_test1(out: Path) -> tuple[list[str], dict[str, Any]]:
 
 def reproduce(which: str, out: Path) -> dict[str, Any]:
     """Run the named study (or ``all``); write report.md, results.json and figures to ``out``."""
-    from .io.files import write_json
-
     if which not in (*STUDIES, "all"):
         raise ValueError(f"unknown study '{which}'; valid: {', '.join(STUDIES)}, all")
     names = ("fig3", "test1", "table3") if which == "all" else (which,)

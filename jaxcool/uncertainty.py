@@ -1,118 +1,40 @@
 """Uncertainty of the plant, the scenario and the sensors: a TOML spec and a pure-JAX sampler.
 
-A spec gives each uncertain quantity a distribution (``jaxcool/data/uncertainty-default.toml``
-is the bundled one, its ranges justified in its comments)::
-
-    [params.C_e]            # a dotted path into PlantParams: C_e, pump.C_im, fan.valve.R, ...
-    dist = "uniform"        # normal | uniform | lognormal
-    mode = "relative"       # relative (nominal * q) | absolute (q) | offset (nominal + q)
-    low = 0.85              # uniform: bounds of q (or `spread`: q in center -/+ spread)
-    high = 1.15
-
-    [params."pump.beta"]    # quoted dotted keys and nested tables ([params.pump.beta]) both work
-    dist = "normal"
-    std = 0.067             # normal: standard deviation of q; optional `mean`
-    truncate = 3.0          # normal and lognormal are truncated at -/+ truncate std (default 3)
-
-    [scenario.T_inf]        # Q_in, Q_o or T_inf: the whole profile moves
-    dist = "uniform"
-    mode = "absolute"       # the level (the profile's first knot) is set to q [K]
-    low = 290.0
-    high = 315.0
-
-    [noise.sigma]           # sensor-noise standard deviation (sensor units), see below
-    dist = "lognormal"
-    sigma = 0.2             # lognormal: std of ln q; optional `median`
-
-``q`` is the drawn number. Its center (the normal's ``mean``, the middle of a ``spread``, the
-lognormal's ``median``) defaults to 1 (relative), the nominal value (absolute) or 0 (offset).
-On a scenario profile ``relative`` scales its values and sinusoid amplitude, ``offset`` adds
-to its values and ``absolute`` shifts it so that its first knot is ``q``; the recorded value
-of a scenario quantity is that first-knot level (W or K), of a parameter its value (SI), of
-the noise its sigma.
-
-Every sample stays in the valid range of its field: the distributions have bounded support
-(uniform, or truncated at ``truncate`` standard deviations) and ``check_spec`` rejects a spec
-whose support leaves ``jaxcool._params``' range table (or the scenario signal ranges, or the
-cross-field constraints omega_po < omega_p_max and P_L_paper < P_S) for the given nominal
-values. Truncation keeps the draw exact (``jax.random.truncated_normal``), not clipped, so no
-probability piles up at a bound; a normal truncated at 3 std has a std 0.987 times ``std``.
-
-Sample i is drawn from ``jax.random.fold_in(key, i)`` and each quantity from a further
-``fold_in`` by a hash of its name, so a sample's values depend neither on the batch size,
-chunking or device count, nor on which other quantities the spec lists. The standard draws are
-made in float32 and cast to the nominals' dtype, so float32 and float64 runs see the same
-samples (to float32 rounding).
-
-Sensor noise: ``SimConfig.noise_sigma`` is static (it recompiles), so ``noise.sigma`` reaches
-a run as the dynamic factor ``Samples.noise_scale`` = sigma / nominal sigma, which ``simulate``
-takes as its ``noise_scale`` argument.
+A spec gives each uncertain quantity (a ``PlantParams`` path, ``scenario.Q_in|Q_o|T_inf`` or
+``noise.sigma``) a distribution (normal, uniform or lognormal; the normal and lognormal
+truncated) in a mode (relative, absolute or offset); ``check_spec`` rejects one whose support
+leaves a valid range. Sample i comes from ``fold_in(key, i)`` alone. The format, the modes and
+the guarantees: ``docs/uncertainty.md``; the bundled spec:
+``jaxcool/data/uncertainty-default.toml``.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 import warnings
 import zlib
-from importlib import resources
-from pathlib import Path
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._params import _RANGES, PlantParams, _range_text, bench, cast, field_paths
+from ._params import RANGES, PlantParams, cast, range_text
 from ._pytree import pytree_dataclass, replace
-from ._scenario import _SIGNAL_UNITS, Profile, Scenario
+from ._scenario import SIGNAL_UNITS, Profile, Scenario
 from ._simulate import PAPER_NOISE_SIGMA
-
-DISTRIBUTIONS = ("normal", "uniform", "lognormal")
-MODES = ("relative", "absolute", "offset")
-SCENARIO_QUANTITIES = ("Q_in", "Q_o", "T_inf")
-NOISE_QUANTITIES = ("sigma",)
-#: The keys each distribution takes besides ``dist`` and ``mode``.
-_DIST_KEYS = {
-    "normal": ("std", "mean", "truncate"),
-    "uniform": ("low", "high", "spread"),
-    "lognormal": ("sigma", "median", "truncate"),
-}
-_TOP_KEYS = ("params", "scenario", "noise", "description")
-DEFAULT_SPEC_FILE = "uncertainty-default.toml"
-
-
-class SpecError(ValueError):
-    """A bad uncertainty spec: the message names the field, the value and what is valid."""
-
-
-@dataclasses.dataclass(frozen=True)
-class Entry:
-    """One uncertain quantity, normalised: ``q = loc + scale * u`` (uniform, u in [-1, 1]),
-    ``loc + scale * z`` (normal) or ``loc * exp(scale * z)`` (lognormal), z a standard normal
-    truncated to [-truncate, truncate]. ``loc`` None is the mode's default center."""
-
-    name: str  # "C_e", "pump.C_im", "scenario.T_inf", "noise.sigma"
-    dist: str
-    mode: str
-    loc: float | None
-    scale: float
-    truncate: float
-    source: tuple  # the entry's table as given, sorted (key, value) pairs (for the config)
-
-
-@dataclasses.dataclass(frozen=True)
-class UncertaintySpec:
-    """A validated spec: a tuple of ``Entry`` (hashable, so it can be a static argument)."""
-
-    entries: tuple[Entry, ...]
-    description: str = ""
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        """The sampled quantities, in spec order (the columns of a sweep's samples.csv)."""
-        return tuple(e.name for e in self.entries)
+from ._spec import DEFAULT_SPEC_FILE as DEFAULT_SPEC_FILE
+from ._spec import DISTRIBUTIONS as DISTRIBUTIONS
+from ._spec import MODES as MODES
+from ._spec import NOISE_QUANTITIES as NOISE_QUANTITIES
+from ._spec import SCENARIO_QUANTITIES as SCENARIO_QUANTITIES
+from ._spec import Entry as Entry
+from ._spec import SpecError as SpecError
+from ._spec import UncertaintySpec as UncertaintySpec
+from ._spec import load_spec as load_spec
+from ._spec import parse_spec as parse_spec
+from ._spec import spec_to_dict as spec_to_dict
 
 
 @pytree_dataclass
@@ -129,168 +51,6 @@ class Samples:
     params: PlantParams
     scenario: Scenario
     noise_scale: Any
-
-
-# ---------------------------------------------------------------------------------------------
-# Parsing and validation.
-
-
-def _number(where: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise SpecError(f"uncertainty '{where}' must be a number, got {value!r}")
-    if not math.isfinite(value):
-        raise SpecError(f"uncertainty '{where}' = {value!r} must be finite")
-    return float(value)
-
-
-def _entry(name: str, table: Any) -> Entry:
-    where = name if name.startswith(("scenario.", "noise.")) else f"params.{name}"
-    if not isinstance(table, dict):
-        raise SpecError(f"uncertainty '{where}' must be a table with 'dist', got {table!r}")
-    dist = table.get("dist")
-    if dist not in DISTRIBUTIONS:
-        raise SpecError(f"uncertainty '{where}.dist' = {dist!r} is invalid; valid: "
-                        f"{', '.join(DISTRIBUTIONS)}")  # fmt: skip
-    mode = table.get("mode", "relative")
-    if mode not in MODES:
-        raise SpecError(
-            f"uncertainty '{where}.mode' = {mode!r} is invalid; valid: {', '.join(MODES)}"
-        )
-    allowed = ("dist", "mode", *_DIST_KEYS[dist])
-    unknown = sorted(set(table) - set(allowed))
-    if unknown:
-        raise SpecError(f"unknown key(s) {unknown} in uncertainty '{where}' ({dist}); valid: "
-                        f"{', '.join(allowed)}")  # fmt: skip
-    if name == "scenario.T_inf" and mode == "relative":
-        raise SpecError(f"uncertainty '{where}.mode' = 'relative' would scale kelvin; valid for "
-                        "T_inf: absolute (the ambient level), offset (added to the profile)")  # fmt: skip
-    if dist == "lognormal" and mode == "offset":
-        raise SpecError(f"uncertainty '{where}': a lognormal needs mode 'relative' or "
-                        "'absolute' (it is positive, an offset is not)")  # fmt: skip
-    if name.startswith("noise.") and mode == "offset":
-        raise SpecError(f"uncertainty '{where}.mode' = 'offset' is invalid; valid for the "
-                        "noise: relative, absolute")  # fmt: skip
-    truncate = 3.0
-    if "truncate" in table:
-        truncate = _number(f"{where}.truncate", table["truncate"])
-        if not 0.0 < truncate <= 10.0:
-            raise SpecError(f"uncertainty '{where}.truncate' = {truncate:g} must be in (0, 10] "
-                            "standard deviations")  # fmt: skip
-    num = {k: _number(f"{where}.{k}", v) for k, v in table.items() if k not in ("dist", "mode")}
-    num.pop("truncate", None)
-    loc: float | None
-    if dist == "uniform":
-        if "spread" in num:
-            if "low" in num or "high" in num:
-                raise SpecError(
-                    f"uncertainty '{where}': give 'low' and 'high', or 'spread', not both"
-                )
-            loc, scale = None, num["spread"]
-            if scale <= 0:
-                raise SpecError(f"uncertainty '{where}.spread' = {scale:g} must be > 0")
-        else:
-            if "low" not in num or "high" not in num:
-                raise SpecError(f"uncertainty '{where}' (uniform) needs 'low' and 'high' "
-                                "(or 'spread')")  # fmt: skip
-            if not num["low"] < num["high"]:
-                raise SpecError(f"uncertainty '{where}': 'low' = {num['low']:g} must be below "
-                                f"'high' = {num['high']:g}")  # fmt: skip
-            loc, scale = (num["low"] + num["high"]) / 2, (num["high"] - num["low"]) / 2
-    else:
-        width = "std" if dist == "normal" else "sigma"
-        if width not in num:
-            raise SpecError(f"uncertainty '{where}' ({dist}) needs '{width}'")
-        scale = num[width]
-        if scale <= 0:
-            raise SpecError(f"uncertainty '{where}.{width}' = {scale:g} must be > 0")
-        loc = num.get("mean" if dist == "normal" else "median")
-        if dist == "lognormal" and loc is not None and loc <= 0:
-            raise SpecError(f"uncertainty '{where}.median' = {loc:g} must be > 0")
-    return Entry(name, dist, mode, loc, scale, truncate, tuple(sorted(table.items())))
-
-
-def _param_entries(table: Any, prefix: str, valid: set[str]) -> list[tuple[str, Any]]:
-    """Flatten ``params``: a table with ``dist`` is an entry, any other table a path prefix."""
-    if not isinstance(table, dict):
-        raise SpecError(
-            f"uncertainty 'params{'.' + prefix[:-1] if prefix else ''}' must be a table"
-        )
-    out = []
-    for k, v in table.items():
-        path = f"{prefix}{k}"
-        if isinstance(v, dict) and "dist" not in v and path not in valid:
-            out += _param_entries(v, path + ".", valid)
-        else:
-            if path not in valid:
-                raise SpecError(f"unknown parameter 'params.{path}' in the uncertainty spec; "
-                                f"valid: {', '.join(sorted(valid))}")  # fmt: skip
-            out.append((path, v))
-    return out
-
-
-def parse_spec(data: dict[str, Any]) -> UncertaintySpec:
-    """Validate a spec dict (as read from TOML) into an ``UncertaintySpec``.
-
-    Raises ``SpecError`` (a ``ValueError``) naming the field and its valid values. The checks
-    that need the nominal values (the sampled range stays valid) are ``check_spec``'s.
-
-    Example:
-        >>> spec = parse_spec({"params": {"C_e": {"dist": "normal", "std": 0.05}}})
-    """
-    if not isinstance(data, dict):
-        raise SpecError(f"an uncertainty spec must be a table, got {type(data).__name__}")
-    unknown = sorted(set(data) - set(_TOP_KEYS))
-    if unknown:
-        raise SpecError(f"unknown uncertainty section(s) {unknown}; valid: {', '.join(_TOP_KEYS)}")
-    valid = set(field_paths(bench()))
-    items = _param_entries(data.get("params", {}), "", valid)
-    for section, quantities in (("scenario", SCENARIO_QUANTITIES), ("noise", NOISE_QUANTITIES)):
-        table = data.get(section, {})
-        if not isinstance(table, dict):
-            raise SpecError(f"uncertainty '{section}' must be a table")
-        for k, v in table.items():
-            if k not in quantities:
-                raise SpecError(f"unknown quantity '{section}.{k}' in the uncertainty spec; "
-                                f"valid: {', '.join(f'{section}.{q}' for q in quantities)}")  # fmt: skip
-            items.append((f"{section}.{k}", v))
-    names = [name for name, _ in items]
-    twice = sorted({n for n in names if names.count(n) > 1})
-    if twice:
-        raise SpecError(f"uncertainty for {twice} is given twice (a dotted key and a nested "
-                        "table name the same parameter)")  # fmt: skip
-    entries = tuple(_entry(name, table) for name, table in items)
-    if not entries:
-        raise SpecError("the uncertainty spec samples nothing: give at least one of "
-                        "[params.*], [scenario.*], [noise.sigma]")  # fmt: skip
-    description = data.get("description", "")
-    if not isinstance(description, str):
-        raise SpecError("uncertainty 'description' must be a string")
-    return UncertaintySpec(entries, description)
-
-
-def load_spec(path: str | Path | None = None) -> UncertaintySpec:
-    """Read and validate a spec TOML file; ``None`` or ``"default"`` is the bundled one."""
-    from .io.files import read_toml
-
-    if path is None or str(path) == "default":
-        import tomllib
-
-        text = resources.files("jaxcool").joinpath("data", DEFAULT_SPEC_FILE).read_text()
-        return parse_spec(tomllib.loads(text))
-    try:
-        return parse_spec(read_toml(path))
-    except SpecError as e:
-        raise SpecError(f"{path}: {e}") from None
-
-
-def spec_to_dict(spec: UncertaintySpec) -> dict[str, Any]:
-    """The spec as a TOML-ready dict that ``parse_spec`` reads back to an equal spec."""
-    out: dict[str, Any] = {"description": spec.description} if spec.description else {}
-    for e in spec.entries:
-        section, name = (e.name.split(".", 1) if e.name.startswith(("scenario.", "noise."))
-                         else ("params", e.name))  # fmt: skip
-        out.setdefault(section, {})[name] = dict(e.source)
-    return out
 
 
 def _nominal(e: Entry, params: PlantParams, scenario: Scenario, noise_sigma: float) -> Any:
@@ -370,7 +130,7 @@ def check_spec(spec: UncertaintySpec, params: PlantParams, scenario: Scenario,
         why = f"the distribution of uncertainty '{e.name}' reaches [{lo:g}, {hi:g}]"
         if e.name.startswith("scenario."):
             q = e.name.split(".", 1)[1]
-            unit, (a, b) = _SIGNAL_UNITS[q]
+            unit, (a, b) = SIGNAL_UNITS[q]
             if e.mode == "relative" and nominal == 0.0:
                 raise SpecError(f"uncertainty '{e.name}' is relative, but the scenario's {q} "
                                 f"starts at 0 {unit}: use mode = 'offset' or 'absolute'")  # fmt: skip
@@ -393,9 +153,9 @@ def check_spec(spec: UncertaintySpec, params: PlantParams, scenario: Scenario,
                 raise SpecError(f"uncertainty '{e.name}' needs a nominal noise sigma > 0 "
                                 f"(got {nominal:g}): the sample is a scale of it")  # fmt: skip
         else:
-            unit, rng = _RANGES[e.name.rsplit(".", 1)[-1]]
+            unit, rng = RANGES[e.name.rsplit(".", 1)[-1]]
             if _outside(lo, hi, rng):
-                raise SpecError(f"{why} {unit}, outside the valid {_range_text(*rng)} {unit}: "
+                raise SpecError(f"{why} {unit}, outside the valid {range_text(*rng)} {unit}: "
                                 "narrow it (or lower 'truncate')")  # fmt: skip
 
     def span(name: str) -> tuple[float, float]:
@@ -486,35 +246,6 @@ def _concrete(tree: Any) -> bool:
 CONTROLLER_MODELS = ("nominal", "plant")
 
 
-def varying_scenario_leaves(spec: UncertaintySpec, scenario: Scenario) -> tuple[bool, ...]:
-    """Which leaves of ``scenario`` (in ``jax.tree_util`` order) differ between samples of
-    ``spec``: what ``apply`` writes, the ``values`` of a sampled profile and, in relative mode,
-    its ``amplitude``. A batch can share the other leaves instead of repeating them per sample;
-    that matters for speed: a profile's sinusoid is then evaluated once per time for the whole
-    batch, not once per sample (``sweep._batch``)."""
-    mode = {e.name.split(".", 1)[1]: e.mode for e in spec.entries if e.name.startswith("scenario.")}
-    flags = []
-    for path, _ in jax.tree_util.tree_flatten_with_path(scenario)[0]:
-        names = [k.name for k in path if isinstance(k, jax.tree_util.GetAttrKey)]
-        field, leaf = names[0], names[-1]
-        flags.append(field in mode and (leaf == "values"
-                                        or (leaf == "amplitude" and mode[field] == "relative")))
-    return tuple(flags)
-
-
-def split_scenarios(batch: Scenario, flags: tuple[bool, ...]) -> tuple[list, list]:
-    """A batched ``Scenario`` -> (its varying leaves, batched; the others, from sample 0)."""
-    leaves = jax.tree_util.tree_leaves(batch)
-    return ([x for x, f in zip(leaves, flags, strict=True) if f],
-            [x[0] for x, f in zip(leaves, flags, strict=True) if not f])  # fmt: skip
-
-
-def merge_scenario(treedef: Any, flags: tuple[bool, ...], rows: list, shared: list) -> Scenario:
-    """One sample's ``Scenario`` from ``split_scenarios``'s parts (``rows`` already indexed)."""
-    r, s = iter(rows), iter(shared)
-    return jax.tree_util.tree_unflatten(treedef, [next(r) if f else next(s) for f in flags])
-
-
 def sample(spec: UncertaintySpec, nominal_params: PlantParams, nominal_scenario: Scenario,
            key: Any, indices: Any, noise_sigma: float = PAPER_NOISE_SIGMA) -> Samples:  # fmt: skip
     """Draw the samples ``indices`` (integers, shape (B,)) of ``spec`` around the nominals.
@@ -535,11 +266,11 @@ def sample(spec: UncertaintySpec, nominal_params: PlantParams, nominal_scenario:
     """
     if _concrete((nominal_params, nominal_scenario)):
         check_spec(spec, nominal_params, nominal_scenario, noise_sigma)
-    return _sample(spec, nominal_params, nominal_scenario, key, jnp.asarray(indices), noise_sigma)
+    return draw(spec, nominal_params, nominal_scenario, key, jnp.asarray(indices), noise_sigma)
 
 
 @functools.partial(jax.jit, static_argnums=(0, 5))
-def _sample(spec: UncertaintySpec, nominal_params: PlantParams, nominal_scenario: Scenario,
+def draw(spec: UncertaintySpec, nominal_params: PlantParams, nominal_scenario: Scenario,
             key: Any, indices: Any, noise_sigma: float) -> Samples:  # fmt: skip
     dtype = jnp.asarray(nominal_params.C_e).dtype
     params = cast(nominal_params, dtype)

@@ -1,12 +1,10 @@
 """Shared test helpers."""
 
-import dataclasses
-
 import jax
 
 import jaxcool as jc
 from jaxcool.controllers import ConstantGains
-from jaxcool.plants._paper import reduced_f_M
+from jaxcool import reduced_f_M
 
 
 def hold_gains(params, plant_name, omega_p=42.0):
@@ -22,8 +20,7 @@ def run(plant_name, scenario, duration=None, params=None, gains=None, controller
         key=0, **cfg):
     params = jc.bench() if params is None else params
     if duration is not None:
-        scenario = dataclasses.replace(scenario, duration=duration,
-                                       settle=min(scenario.settle, duration / 2))
+        scenario = jc.shorten(scenario, duration)
     ctrl = jc.get_controller(controller)
     gains = hold_gains(params, plant_name) if gains is None else gains
     cfg.setdefault("noise", False)

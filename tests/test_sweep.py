@@ -215,7 +215,7 @@ def test_a_failed_sample_is_isolated_and_excluded(base):
     m, st, T_e = S.simulate_samples(PLANT, CTRL, bad, GAINS, KEY, CFG, model=PARAMS)
     failed = S.failed_mask(m, st)
     assert failed.tolist() == [False, False, True, False, False, False]
-    assert st["first_nonfinite_sample"][2] >= 0 and np.isfinite(T_e[2]).all()  # frozen, not NaN
+    assert st["first_bad_sample"][2] >= 0 and np.isfinite(T_e[2]).all()  # frozen, not NaN
     ok = np.arange(N) != 2
     for k in m:  # the other samples are untouched
         np.testing.assert_allclose(m[k][ok], base.metrics[k][ok], rtol=1e-12, atol=1e-12)
@@ -319,9 +319,9 @@ def test_cli_sweep_matches_the_api_and_rejects_bad_input(base, tmp_path, capsys)
         return rc, capsys.readouterr().err
 
     rc, err = bad('controler = "pid"\n')
-    assert rc == 2 and "unknown sweep config field(s) ['controler']" in err
+    assert rc == 2 and "bad.toml: unknown field(s) controler; valid: description" in err
     rc, err = bad('[uncertainty.params.C_e]\ndist = "gaussian"\nstd = 0.1\n')
-    assert rc == 2 and "'params.C_e.dist' = 'gaussian' is invalid" in err
+    assert rc == 2 and "bad.toml: uncertainty.params.C_e.dist = 'gaussian': must be one of" in err
     rc, err = bad('gains = "nope.json"\n')
     assert rc == 2 and "file not found" in err
     rc, err = bad("", "--devices", "99")
@@ -334,7 +334,7 @@ def test_cli_sweep_matches_the_api_and_rejects_bad_input(base, tmp_path, capsys)
 def test_gains_from_a_best_gains_json(tmp_path):
     (tmp_path / "best_gains.json").write_text(json.dumps({"gains": {"K_e": 5e3}, "cost": 1.0}))
     (tmp_path / "s.toml").write_text('gains = "best_gains.json"\n')  # relative to the config
-    assert S.read_sweep_config(tmp_path / "s.toml")["gains"] == {"K_e": 5e3}
+    assert S.read_sweep_config(tmp_path / "s.toml").gains == {"K_e": 5e3}
     (tmp_path / "best_gains.json").write_text(json.dumps({"K_e": 5e3}))
     with pytest.raises(ValueError, match='no top-level "gains" table'):
         S.read_sweep_config(tmp_path / "s.toml")
@@ -342,11 +342,11 @@ def test_gains_from_a_best_gains_json(tmp_path):
 
 def test_bundled_sweep_config_reads(tmp_path):
     cfg = S.read_sweep_config(ROOT / "tuning/sweep-paper-test2.toml")
-    assert cfg["controller"] == "backstepping" and cfg["uncertainty"] == SPEC
-    assert cfg["controller_model"] == "nominal"
+    assert cfg.controller == "backstepping" and cfg.uncertainty == SPEC
+    assert cfg.controller_model == "nominal"
     (tmp_path / "s.toml").write_text('controller_model = "exact"\n')
-    with pytest.raises(S.SweepConfigError, match="'controller_model' = 'exact' is invalid; "
-                       "valid: nominal, plant"):  # fmt: skip
+    with pytest.raises(S.SweepConfigError, match="s.toml: controller_model = 'exact': must be "
+                       "one of nominal, plant"):  # fmt: skip
         S.read_sweep_config(tmp_path / "s.toml")
 
 
@@ -360,7 +360,7 @@ def test_gradient_sensitivity_matches_finite_differences(base):
 
     def rms(name, h):
         v = dict(values, **{name: values[name] + h})
-        p0 = jc._params.cast(PARAMS, jnp.float64)
+        p0 = jc.cast(PARAMS, jnp.float64)
         p, sc, ns = U.apply(SPEC, p0, SCEN, v)
         traj = jc.simulate(PLANT, CTRL, p, GAINS, sc, S.noise_key(KEY, i), CFG, noise_scale=ns,
                            controller_params=p0)  # fmt: skip

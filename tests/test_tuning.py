@@ -13,9 +13,20 @@ import pytest
 
 import jaxcool as jc
 from jaxcool.cli import main
-from jaxcool.io.tuning_files import run_tune
-from jaxcool.tuning import ConfigError, CostWeights, Data, Problem, objective, parse_config
-from jaxcool.tuning._run import build, initial_state, iterate, new_record
+from jaxcool.setup import scenario_params
+from jaxcool.tuning import (
+    ConfigError,
+    CostWeights,
+    Data,
+    Problem,
+    build,
+    initial_state,
+    iterate,
+    new_record,
+    objective,
+    parse_config,
+    run_tune,
+)
 
 
 def _problem(controller, plant, tune, duration=1.0, scenario="paper-test2"):
@@ -201,7 +212,7 @@ def test_pareto_front_over_lambda(tmp_path, capsys):
 
 
 def test_risk_measures():
-    from jaxcool.tuning._robust import RobustSpec, risk
+    from jaxcool.tuning import RobustSpec, risk
 
     J = jnp.arange(1.0, 11.0)  # 1..10
     assert float(risk(J, RobustSpec(measure="mean"))) == pytest.approx(5.5)
@@ -233,7 +244,7 @@ def test_cli_robust_tune_over_monte_carlo_batches(tmp_path, capsys):
     (tmp_path / "r.toml").write_text('[risk]\ncontroller_model = "exact"\n')
     assert main(["tune", "--config", str(cfgfile), "--robust", str(tmp_path / "r.toml"),
                  "--out", str(out)]) == 2
-    assert "risk.controller_model = 'exact'; valid: nominal, plant" in capsys.readouterr().err
+    assert "risk.controller_model = 'exact': must be one of nominal, plant" in capsys.readouterr().err
 
 
 def test_objective_is_weighted_mean_over_scenarios_and_keys():
@@ -258,7 +269,6 @@ def test_objective_is_weighted_mean_over_scenarios_and_keys():
 
     both = J(prob(2), (a, b), [0.75, 0.25], key)
     from jaxcool.tuning import cost_and_metrics
-    from jaxcool.tuning._problem import scenario_params
 
     def direct(s, k):
         tr = jc.simulate(jc.get_plant("hydraulic"), ctrl, scenario_params(jc.bench(), s),
@@ -276,8 +286,7 @@ def test_a_failed_sample_does_not_poison_the_robust_gradient(mode):
     samples cost the constant failure penalty, and J and its gradient stay finite, equal to
     the risk and gradient over the finite samples plus the penalty's share."""
     from jaxcool import uncertainty as U
-    from jaxcool.tuning import value_and_grad
-    from jaxcool.tuning._robust import RobustSpec
+    from jaxcool.tuning import RobustSpec, value_and_grad
 
     prob, data, w = _problem("pid", "hydraulic", ("K_P", "K_D"), duration=0.5)
     spec = U.parse_spec({"params": {"pump": {"beta": {"dist": "lognormal", "sigma": 5.0,
@@ -286,7 +295,7 @@ def test_a_failed_sample_does_not_poison_the_robust_gradient(mode):
     prob = dataclasses.replace(prob, robust=rs)
     th, key = prob.theta(data.base_gains), jax.random.PRNGKey(5)
     J, aux, g = jax.jit(value_and_grad(prob, mode))(th, w, key, data)
-    failed = int(aux["s0/failed"])
+    failed = int(aux["scenarios"][0]["failed"])
     assert 1 <= failed < rs.samples, failed  # the key gives a mix of blown-up and sound plants
     assert np.isfinite(float(J)) and np.all(np.isfinite(np.asarray(g))), (J, g)
     assert float(J) > failed * rs.failure_penalty / rs.samples

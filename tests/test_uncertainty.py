@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 
 import jaxcool as jc
+from jaxcool import _batch as B
 from jaxcool import uncertainty as U
 from jaxcool._simulate import PAPER_NOISE_SIGMA
-from jaxcool.cli import quadratic_loads
 from jaxcool.io.files import dumps_toml
+from jaxcool.setup import quadratic_loads
 
 SCEN = jc.get_scenario("paper-test2")
 PARAMS = jc.bench()
@@ -51,29 +52,29 @@ def test_default_spec_loads_and_round_trips():
     "data, match",
     [
         ({"params": {"C_e": {"dist": "gauss", "std": 0.1}}},
-         r"'params.C_e.dist' = 'gauss' is invalid; valid: normal, uniform, lognormal"),
+         r"params.C_e.dist = 'gauss': must be one of normal, uniform, lognormal"),
         ({"params": {"C_e": {"dist": "normal", "std": 0.1, "mode": "rel"}}},
-         r"'params.C_e.mode' = 'rel' is invalid; valid: relative, absolute, offset"),
+         r"params.C_e.mode = 'rel': must be one of relative, absolute, offset"),
         ({"params": {"pump": {"Cim": {"dist": "normal", "std": 0.1}}}},
          r"unknown parameter 'params.pump.Cim'.*valid: .*pump.C_im"),
         ({"params": {"C_e": {"dist": "normal", "sigma": 0.1}}},
-         r"unknown key\(s\) \['sigma'\] in uncertainty 'params.C_e' \(normal\); valid: dist, mode, std"),
-        ({"params": {"C_e": {"dist": "normal"}}}, r"'params.C_e' \(normal\) needs 'std'"),
-        ({"params": {"C_e": {"dist": "normal", "std": -0.1}}}, r"'params.C_e.std' = -0.1 must be > 0"),
+         r"params.C_e: unknown key\(s\) \['sigma'\] for a normal; valid: dist, mode, std"),
+        ({"params": {"C_e": {"dist": "normal"}}}, r"params.C_e \(normal\) needs 'std'"),
+        ({"params": {"C_e": {"dist": "normal", "std": -0.1}}}, r"params.C_e.std = -0.1 must be > 0"),
         ({"params": {"C_e": {"dist": "uniform", "low": 1.2, "high": 0.8}}},
          r"'low' = 1.2 must be below 'high' = 0.8"),
         ({"params": {"C_e": {"dist": "uniform", "low": 0.8}}}, r"needs 'low' and 'high'"),
-        ({"params": {"C_e": {"dist": "normal", "std": "x"}}}, r"'params.C_e.std' must be a number"),
+        ({"params": {"C_e": {"dist": "normal", "std": "x"}}}, r"params.C_e.std = 'x': must be a number"),
         ({"params": {"C_e": {"dist": "normal", "std": 0.1, "truncate": 0}}}, r"truncate.*\(0, 10\]"),
         ({"params": {"C_e": {"dist": "lognormal", "sigma": 0.1, "mode": "offset"}}},
          r"lognormal needs mode 'relative' or 'absolute'"),
         ({"scenario": {"T_inf": {"dist": "normal", "std": 0.01}}},
-         r"'scenario.T_inf.mode' = 'relative' would scale kelvin"),
+         r"scenario.T_inf.mode = 'relative' would scale kelvin"),
         ({"scenario": {"T_amb": {"dist": "normal", "std": 0.01}}},
          r"unknown quantity 'scenario.T_amb' in the uncertainty spec; valid: scenario.Q_in, scenario.Q_o, scenario.T_inf"),
         ({"noise": {"sigma": {"dist": "normal", "std": 0.01, "mode": "offset"}}},
-         r"'noise.sigma.mode' = 'offset' is invalid"),
-        ({"parameters": {}}, r"unknown uncertainty section\(s\) \['parameters'\]; valid: params"),
+         r"noise.sigma.mode = 'offset' is invalid"),
+        ({"parameters": {}}, r"uncertainty spec: unknown field\(s\) parameters; valid: params"),
         ({}, r"samples nothing"),
         ({"params": {"pump.J": {"dist": "normal", "std": 0.1},
                      "pump": {"J": {"dist": "normal", "std": 0.2}}}},
@@ -111,7 +112,7 @@ def test_spec_that_leaves_the_valid_range_is_rejected(data, match):
 def test_spec_file_errors_name_the_file(tmp_path):
     f = tmp_path / "u.toml"
     f.write_text('[params.C_e]\ndist = "normal"\nstd = 0.1\nmode = "abs"\n')
-    with pytest.raises(U.SpecError, match=r"u.toml: uncertainty 'params.C_e.mode' = 'abs'"):
+    with pytest.raises(U.SpecError, match=r"u.toml: params.C_e.mode = 'abs'"):
         U.load_spec(f)
     with pytest.raises(ValueError, match="file not found"):
         U.load_spec(tmp_path / "missing.toml")
@@ -236,7 +237,7 @@ def test_sample_jits_and_follows_the_dtype():
     f = jax.jit(lambda p, k, i: U.sample(SMALL, p, SCEN, k, i))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        a = f(jc._params.cast(PARAMS, jnp.float32), KEY, jnp.arange(3))
+        a = f(jc.cast(PARAMS, jnp.float32), KEY, jnp.arange(3))
     assert a.params.C_e.dtype == jnp.float32 and a.scenario.T_inf.values.dtype == jnp.float32
     b = U.sample(SMALL, PARAMS, SCEN, KEY, jnp.arange(3))
     assert b.params.C_e.dtype == jnp.float64
@@ -254,7 +255,7 @@ def test_varying_scenario_leaves_are_exactly_the_sampled_ones():
         "T_inf": {"dist": "uniform", "mode": "absolute", "low": 290.0, "high": 315.0},
         "Q_in": {"dist": "normal", "mode": "relative", "std": 0.05},
     }})  # fmt: skip
-    flags = U.varying_scenario_leaves(spec, sc)
+    flags = B.varying_scenario_leaves(spec, sc)
     paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(sc)[0]]
     assert {p for p, f in zip(paths, flags, strict=True) if f} == {".T_inf.values", ".Q_in.values",
                                                        ".Q_in.amplitude"}  # fmt: skip
@@ -263,8 +264,8 @@ def test_varying_scenario_leaves_are_exactly_the_sampled_ones():
     for p, x, f in zip(paths, leaves, flags, strict=True):
         x = np.asarray(x)
         assert bool(np.any(x != x[:1])) == (f and p != ".Q_in.amplitude"), p  # amplitude 0 * f
-    rows, shared = U.split_scenarios(S.scenario, flags)
-    one = U.merge_scenario(jax.tree_util.tree_structure(S.scenario), flags,
+    rows, shared = B.split_scenarios(S.scenario, flags)
+    one = B.merge_scenario(jax.tree_util.tree_structure(S.scenario), flags,
                            [r[3] for r in rows], shared)  # fmt: skip
     ref = jax.tree_util.tree_map(lambda x: x[3], S.scenario)
     for a, b in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(ref), strict=True):

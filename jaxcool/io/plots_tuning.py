@@ -38,33 +38,25 @@ def plot_cost_history(rows: list[dict[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
-def plot_tuned_vs_initial(setup: Any, theta_init: Any, theta_tuned: Any, path: Path) -> None:
+def plot_tuned_vs_initial(curves: dict[str, list[dict[str, Any]]], settles: list[float],
+                          names: list[str], path: Path) -> None:  # fmt: skip
     """T_e against T_ed and the hydraulic power on each tuning scenario, initial vs tuned
-    gains (same noise key)."""
-    import jax
-
-    from .._simulate import hydraulic_power, simulate
-    from ..tuning._problem import scenario_params
-
-    n = len(setup.data.scenarios)
+    gains. ``curves["initial"|"tuned"][i]``: arrays ``t``, ``T_e``, ``T_ed``, ``power`` and the
+    save interval ``save_dt`` [s] of scenario i."""
+    n = len(names)
     fig, ax = plt.subplots(2, n, figsize=(6 * n, 6), squeeze=False, sharex="col")
-    key = jax.random.PRNGKey(setup.cfg.seed + 10_000)
-    for i, sc in enumerate(setup.data.scenarios):
-        for lab, th, style in (("initial", theta_init, "--"), ("tuned", theta_tuned, "-")):
-            g = setup.gains(th)
-            p = scenario_params(setup.data.params, sc)
-            tr = simulate(setup.problem.plant, setup.problem.controller, p, g, sc, key,
-                          setup.problem.sim)  # fmt: skip
-            t = np.asarray(tr.t)
-            ax[0, i].plot(t, np.asarray(tr.T_e), style, label=f"$T_e$ {lab}")
-            P = np.asarray(hydraulic_power(setup.problem.plant, tr, p))
+    for i in range(n):
+        for lab, style in (("initial", "--"), ("tuned", "-")):
+            c = curves[lab][i]
+            t, P = c["t"], c["power"]
+            ax[0, i].plot(t, c["T_e"], style, label=f"$T_e$ {lab}")
             # the instantaneous power swings by +-500 W with the sensor noise; show a 5 s mean
-            w = max(1, min(len(P), int(round(5.0 / tr.save_dt))))
+            w = max(1, min(len(P), int(round(5.0 / c["save_dt"]))))
             ax[1, i].plot(t[w - 1:], np.convolve(P, np.ones(w) / w, "valid"), style, lw=1,
                           label=lab)  # fmt: skip
-        ax[0, i].plot(t, np.asarray(tr.T_ed), "k:", lw=1, label="$T_{ed}$")
-        ax[0, i].axvline(float(sc.settle), color="grey", lw=0.5)
-        ax[0, i].set_title(setup.scenario_names[i], fontsize=9)
+        ax[0, i].plot(t, c["T_ed"], "k:", lw=1, label="$T_{ed}$")
+        ax[0, i].axvline(settles[i], color="grey", lw=0.5)
+        ax[0, i].set_title(names[i], fontsize=9)
         ax[0, i].set_ylabel("temperature [K]")
         ax[0, i].legend(fontsize=7)
         ax[1, i].set_ylabel("hydraulic power, 5 s mean [W]")

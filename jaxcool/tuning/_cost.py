@@ -62,12 +62,6 @@ def cost_terms(traj: Any, w: CostWeights) -> dict[str, Any]:
     return terms
 
 
-def total_cost(traj: Any, w: CostWeights) -> Any:
-    """J of one trajectory (a JAX scalar; vmapped trajectories give an array)."""
-    t = cost_terms(traj, w)
-    return sum(t[k] for k in TERMS)
-
-
 def cost_and_metrics(traj: Any, w: CostWeights) -> tuple[Any, dict[str, Any]]:
     """(J, aux) with aux = the terms and the headline metrics, for the tuner's history."""
     m = metrics(traj)

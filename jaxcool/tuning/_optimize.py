@@ -16,11 +16,12 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from .._pytree import pytree_dataclass
 from ._config import TuneConfig
-from ._problem import Data, Problem, value_and_grad
+from ._problem import Data, Problem, objective, value_and_grad
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,15 +121,11 @@ def make_step(problem: Problem, opt: optax.GradientTransformation, mode: str) ->
 @functools.partial(jax.jit, static_argnums=0)
 def evaluate(problem: Problem, theta: Any, weights: Any, key: Any, data: Data) -> tuple[Any, Any]:
     """J and aux for a batch of runs' log-gains [R, n] (no gradient), one key for all."""
-    from ._problem import objective
-
     return jax.vmap(lambda th, w: objective(problem, th, w, key, data))(theta, weights)
 
 
 def state_to_arrays(state: TuneState) -> dict[str, Any]:
     """The state's leaves as NumPy arrays (``leaf_0``, ...), for a checkpoint."""
-    import numpy as np
-
     return {f"leaf_{i}": np.asarray(x) for i, x in enumerate(jax.tree_util.tree_leaves(state))}
 
 

@@ -10,7 +10,7 @@ Gradients come in two modes with the same result (tested):
   grows with the number of saved blocks (one carry each).
 - ``forward``: one ``jax.jvp`` per tuned gain, vmapped over the basis directions, so the
   tangents ride along the scan beside the state (sensitivity propagation) and nothing is stored.
-  With 4-10 gains on this CPU it costs ~2-3x a forward run against ~6x for reverse mode.
+  With a handful of gains it costs a few forward runs (``benchmarks/`` measures the ratio).
 
 ``auto`` picks forward for up to 16 tuned gains.
 """
@@ -25,7 +25,9 @@ import jax.numpy as jnp
 
 from .._pytree import pytree_dataclass
 from .._simulate import SimConfig, simulate
+from ..setup import scenario_params
 from ._cost import CostWeights, cost_and_metrics
+from ._robust import robust_objective
 
 #: Most tuned gains for which ``auto`` uses forward mode.
 FORWARD_MAX_GAINS = 16
@@ -67,28 +69,18 @@ class Problem:
         return gradient
 
 
-def scenario_params(params: Any, scenario: Any) -> Any:
-    """``params`` with the scenario's nominal pump speed, if it sets one (as ``jaxcool
-    simulate`` does): paper-test2 runs the pump around 40 rad/s."""
-    if scenario.omega_po is None:
-        return params
-    return dataclasses.replace(params, omega_po=jnp.asarray(scenario.omega_po,
-                                                             jnp.asarray(params.C_e).dtype))
-
-
 def objective(problem: Problem, theta: Any, weights: CostWeights, key: Any, data: Data
               ) -> tuple[Any, dict[str, Any]]:  # fmt: skip
     """J(theta): the weighted mean over scenarios of the cost averaged over ``noise_keys``
-    noise realisations (the same keys for every scenario). ``aux`` holds each scenario's
-    metrics (mean over keys) under ``s{i}/name`` and ``finite`` (all runs stayed finite)."""
+    noise realisations (the same keys for every scenario). ``aux``: ``"scenarios"``, a tuple
+    with each scenario's metrics (mean over keys; ``data.scenarios``' order), and
+    ``"finite"`` (all runs stayed finite)."""
     gains = problem.gains(theta, data.base_gains)
     if problem.robust is not None:
-        from ._robust import robust_objective
-
         return robust_objective(problem, gains, weights, key, data)
     keys = jax.random.split(key, problem.noise_keys)
     total = 0.0
-    aux: dict[str, Any] = {}
+    per: list[dict[str, Any]] = []
     finite = jnp.asarray(True)
     for i, scenario in enumerate(data.scenarios):
 
@@ -101,10 +93,8 @@ def objective(problem: Problem, theta: Any, weights: CostWeights, key: Any, data
         J, m = jax.vmap(one)(keys)
         total = total + data.scenario_weights[i] * jnp.mean(J)
         finite = finite & jnp.all(m.pop("finite"))
-        for k, v in m.items():
-            aux[f"s{i}/{k}"] = jnp.mean(v)
-    aux["finite"] = finite
-    return total, aux
+        per.append({k: jnp.mean(v) for k, v in m.items()})
+    return total, {"scenarios": tuple(per), "finite": finite}
 
 
 def value_and_grad(problem: Problem, mode: str) -> Any:

@@ -26,6 +26,13 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from .._batch import simulate_batch, split_scenarios, varying_scenario_leaves
+from .._validate import Table
+from ..io.files import read_toml
+from ..setup import scenario_params
+from ..uncertainty import CONTROLLER_MODELS, load_spec, sample, spec_to_dict
+from ._cost import cost_and_metrics
+
 MEASURES = ("mean", "mean_std", "cvar")
 
 
@@ -43,45 +50,16 @@ class RobustSpec:
 
 def load_robust(path: str | Path) -> RobustSpec:
     """Read ``[risk]`` (measure, alpha, k, samples, failure_penalty, controller_model,
-    uncertainty) from TOML."""
-    from ..io.files import read_toml
-    from ..uncertainty import CONTROLLER_MODELS, load_spec
-    from ._config import ConfigError
-
-    data = read_toml(path)
-    if set(data) - {"risk"}:
-        raise ConfigError(f"{path}: unknown section(s) {', '.join(sorted(set(data) - {'risk'}))}; "
-                          "valid: risk")  # fmt: skip
-    r = data.get("risk", {})
-    allowed = {"measure", "alpha", "k", "samples", "failure_penalty", "controller_model",
-               "uncertainty"}  # fmt: skip
-    if set(r) - allowed:
-        raise ConfigError(f"{path}: risk: unknown field(s) {', '.join(sorted(set(r) - allowed))}; "
-                          f"valid: {', '.join(sorted(allowed))}")  # fmt: skip
-    measure = r.get("measure", "cvar")
-    if measure not in MEASURES:
-        raise ConfigError(f"{path}: risk.measure = {measure!r}; valid: {', '.join(MEASURES)}")
-    model = r.get("controller_model", "nominal")
-    if model not in CONTROLLER_MODELS:
-        raise ConfigError(f"{path}: risk.controller_model = {model!r}; "
-                          f"valid: {', '.join(CONTROLLER_MODELS)}")  # fmt: skip
-
-    def num(name: str, default: float, lo: float, hi: float, integer: bool = False) -> Any:
-        v = r.get(name, default)
-        bad = isinstance(v, bool) or not isinstance(v, int if integer else (int, float))
-        if bad or not math.isfinite(v) or not lo <= v <= hi:
-            raise ConfigError(f"{path}: risk.{name} = {v!r} must be "
-                              f"{'an integer' if integer else 'a number'} in [{lo}, {hi}]")  # fmt: skip
-        return v
-
-    unc = r.get("uncertainty", "default")
-    if unc != "default" and not Path(unc).is_absolute():
-        unc = str(Path(path).parent / unc)
-    return RobustSpec(measure=measure, alpha=float(num("alpha", 0.9, 0.0, 0.999)),
-                      k=float(num("k", 1.0, 0.0, 10.0)),
-                      samples=num("samples", 16, 2, 4096, integer=True),
-                      failure_penalty=float(num("failure_penalty", 10.0, 0.0, 1e6)),
-                      controller_model=model,
+    uncertainty: ``"default"`` or a spec TOML relative to this file) from TOML."""
+    r = Table(read_toml(path), path, "", allowed=("risk",)).table("risk", (
+        "measure", "alpha", "k", "samples", "failure_penalty", "controller_model", "uncertainty"))
+    unc = r.local_path("uncertainty", "default")
+    return RobustSpec(measure=r.choice("measure", MEASURES, "cvar"),
+                      alpha=r.number("alpha", 0.9, 0.0, 0.999),
+                      k=r.number("k", 1.0, 0.0, 10.0),
+                      samples=r.number("samples", 16, 2, 4096, integer=True),
+                      failure_penalty=r.number("failure_penalty", 10.0, 0.0, 1e6),
+                      controller_model=r.choice("controller_model", CONTROLLER_MODELS, "nominal"),
                       spec=load_spec(unc), source=str(path))  # fmt: skip
 
 
@@ -95,70 +73,42 @@ def risk(J: Any, rs: RobustSpec) -> Any:
     return jnp.mean(jax.lax.top_k(J, n_tail)[0])
 
 
-def _batch_costs(problem: Any, gains: Any, weights: Any, S: Any, keys: Any, model: Any,
-                 flags: tuple[bool, ...]) -> tuple[Any, dict[str, Any]]:  # fmt: skip
-    """Per-sample (J, metrics) of a ``Samples`` batch. Only the scenario leaves that vary
-    (``flags``) are batched, so a shared sinusoid is evaluated once per time for the batch."""
-    from .._simulate import simulate
-    from ..uncertainty import merge_scenario, split_scenarios
-    from ._cost import cost_and_metrics
-
-    rows, shared = split_scenarios(S.scenario, flags)
-    treedef = jax.tree_util.tree_structure(S.scenario)
-
-    def one(p: Any, r: list, k: Any, ns: Any) -> tuple[Any, dict[str, Any]]:
-        sc = merge_scenario(treedef, flags, r, shared)
-        traj = simulate(problem.plant, problem.controller, p, gains, sc, k, problem.sim, ns, model)
-        return cost_and_metrics(traj, weights)
-
-    return jax.vmap(one)(S.params, rows, keys, S.noise_scale)
-
-
 def robust_objective(problem: Any, gains: Any, weights: Any, key: Any, data: Any
                      ) -> tuple[Any, dict[str, Any]]:  # fmt: skip
-    from ..uncertainty import sample, varying_scenario_leaves
-    from ._problem import scenario_params
-
+    """J = the weighted sum over scenarios of the risk of each one's Monte Carlo batch; aux as
+    ``objective``'s, each scenario's metrics being means over its finite samples, plus
+    ``risk``, ``failed`` (count) and ``eta_ess_p95_K``."""
     rs: RobustSpec = problem.robust
     B = rs.samples
     total = 0.0
-    aux: dict[str, Any] = {}
+    per: list[dict[str, Any]] = []
     finite = jnp.asarray(True)
     for i, scenario in enumerate(data.scenarios):
         nominal = scenario_params(data.params, scenario)
         S = sample(rs.spec, nominal, scenario, jax.random.fold_in(key, 1 + i), jnp.arange(B),
                    problem.sim.noise_sigma)  # fmt: skip
         keys = jax.random.split(jax.random.fold_in(key, 1000 + i), B)
-
-        model = nominal if rs.controller_model == "nominal" else None
-        J, m = _batch_costs(problem, gains, weights, S, keys, model,
-                            varying_scenario_leaves(rs.spec, scenario))  # fmt: skip
+        flags = varying_scenario_leaves(rs.spec, scenario)
+        rows, shared = split_scenarios(S.scenario, flags)
+        J, m = simulate_batch(problem.plant, problem.controller, S.params, gains,
+                              jax.tree_util.tree_structure(S.scenario), flags, rows, shared,
+                              keys, S.noise_scale, problem.sim,
+                              nominal if rs.controller_model == "nominal" else None,
+                              reduce=lambda traj: cost_and_metrics(traj, weights))  # fmt: skip
         ok = jnp.isfinite(J) & m.pop("finite")
         J = jnp.where(ok, J, rs.failure_penalty)
         R = risk(J, rs)
         total = total + data.scenario_weights[i] * R
         finite = finite & jnp.isfinite(R)
-        for k, v in m.items():
-            aux[f"s{i}/{k}"] = jnp.nanmean(jnp.where(ok, v, jnp.nan))
-        aux[f"s{i}/risk"] = R
-        aux[f"s{i}/failed"] = jnp.sum(~ok).astype(J.dtype)
-        aux[f"s{i}/eta_ess_p95_K"] = jnp.nanpercentile(jnp.where(ok, m["eta_ess_K"], jnp.nan), 95)
-    aux["finite"] = finite
-    return total, aux
+        out = {k: jnp.nanmean(jnp.where(ok, v, jnp.nan)) for k, v in m.items()}
+        out["risk"] = R
+        out["failed"] = jnp.sum(~ok).astype(J.dtype)
+        out["eta_ess_p95_K"] = jnp.nanpercentile(jnp.where(ok, m["eta_ess_K"], jnp.nan), 95)
+        per.append(out)
+    return total, {"scenarios": tuple(per), "finite": finite}
 
 
-def run_robust(cfg: Any, risk_path: str, out: Path, resume: bool = False,
-               progress: bool = True) -> dict[str, Any]:  # fmt: skip
-    """``jaxcool tune --robust``: the tuning run of ``cfg`` with J = risk over samples."""
-    from ..io.files import dumps_toml, to_python
-    from ..io.tuning_files import run_tune
-
-    rs = load_robust(risk_path)
-    out.mkdir(parents=True, exist_ok=True)
-    from ..uncertainty import spec_to_dict
-
-    (out / "risk.toml").write_text(dumps_toml(to_python({
-        "risk": {"measure": rs.measure, "alpha": rs.alpha, "k": rs.k, "samples": rs.samples,
-                 "failure_penalty": rs.failure_penalty},
-        "uncertainty": spec_to_dict(rs.spec)})))  # fmt: skip
-    return run_tune(cfg, out, resume=resume, progress=progress, robust=rs)
+def robust_to_dict(rs: RobustSpec) -> dict[str, Any]:
+    """The risk settings as TOML-ready tables (``risk.toml`` and the run's config)."""
+    return {"measure": rs.measure, "alpha": rs.alpha, "k": rs.k, "samples": rs.samples,
+            "failure_penalty": rs.failure_penalty, "uncertainty": spec_to_dict(rs.spec)}  # fmt: skip

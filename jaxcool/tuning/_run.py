@@ -4,13 +4,14 @@ The runs are every initial gain set ("starts": the config's ``gains.initial`` an
 ``[[gains.starts]]``) crossed with every power weight lambda (one, or ``pareto.lambdas``); they
 are tuned together as one vmapped batch, which on a CPU costs little more than one run because a
 single closed loop does not fill the machine. Files, checkpoints and the progress bar are the
-caller's (``jaxcool.io.tuning_files``); this module returns arrays and Python records.
+caller's (``jaxcool.tuning._driver``); this module returns arrays and Python records.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -18,7 +19,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._simulate import PAPER_NOISE_SIGMA, SimConfig
+from .._params import cast
+from .._simulate import PAPER_NOISE_SIGMA, simulate
+from .._validate import where
+from ..controllers import get_controller
+from ..plants import get_plant
+from ..setup import (
+    check_compatible,
+    load_params,
+    load_scenario,
+    scenario_params,
+    shorten_with_notice,
+    sim_config,
+)
+from ..uncertainty import check_spec
 from ._config import TuneConfig
 from ._cost import TERMS, CostWeights
 from ._optimize import (
@@ -48,6 +62,7 @@ class Setup:
     step: Any
     optimizer: Any
     scenario_names: tuple[str, ...]
+    notices: tuple[str, ...] = ()  # what the setup changed unasked (a moved settling time)
 
     def gains(self, theta: Any) -> Any:
         return self.problem.gains(jnp.asarray(theta), self.data.base_gains)
@@ -66,42 +81,28 @@ def build(cfg: TuneConfig, lambdas: tuple[float, ...] | None = None, params: Any
     """Resolve ``cfg`` into a ``Setup``. ``lambdas`` overrides the power weight with a sweep;
     ``params``/``scenarios`` override what the config names (tests); ``robust``: a
     ``RobustSpec`` makes J a risk measure over Monte Carlo batches."""
-    from .. import cli
-    from .._params import cast
-    from ..controllers import get_controller
-    from ..plants import get_plant
-
     dtype = _dtype()
     plant = get_plant(cfg.plant)
     controller = get_controller(cfg.controller)
+    check_compatible(plant, controller, where(cfg.source, "run.controller"))
     if params is None:
-        params = cli.resolve_params(cfg.params, {})
+        params = load_params(cfg.params)  # the config reader resolved its path
     params = cast(params, dtype)
+    notices = []
     if scenarios is None:
         scenarios = []
-        for s in cfg.scenarios:
-            sc = cli.resolve_scenario(s.name)
-            kw = {}
-            if s.duration is not None:
-                kw["duration"] = s.duration
-                kw["settle"] = min(sc.settle, s.duration / 2) if s.settle is None else s.settle
-            elif s.settle is not None:
-                kw["settle"] = s.settle
-            if kw.get("settle", 0.0) >= kw.get("duration", sc.duration):
-                raise ValueError(f"scenario {s.name}: settle = {kw['settle']} s must be below "
-                                 f"its duration {kw.get('duration', sc.duration)} s")  # fmt: skip
-            scenarios.append(dataclasses.replace(sc, **kw) if kw else sc)
+        for i, s in enumerate(cfg.scenarios):
+            sc, note = shorten_with_notice(load_scenario(s.name), s.duration, s.settle,
+                                           where(cfg.source, f"scenario[{i}].duration"))  # fmt: skip
+            scenarios.append(sc)
+            notices += [note] if note else []
         scenarios = tuple(scenarios)
     sw = np.array([s.weight for s in cfg.scenarios], float)
-    sim = SimConfig(control_dt=cfg.control_dt, substeps=cfg.substeps, save_every=cfg.save_every,
-                    noise=cfg.noise, soft_peak_tau=cfg.peak_tau_K,
-                    noise_sigma=PAPER_NOISE_SIGMA if cfg.noise_sigma is None else cfg.noise_sigma)  # fmt: skip
+    sim = sim_config(cfg.sim, cfg.source, noise=cfg.noise, soft_peak_tau=cfg.peak_tau_K,
+                     noise_sigma=PAPER_NOISE_SIGMA if cfg.noise_sigma is None else cfg.noise_sigma)  # fmt: skip
     problem = Problem(plant=plant, controller=controller, sim=sim, tune=cfg.tune,
                       noise_keys=cfg.noise_keys, robust=robust)  # fmt: skip
     if robust is not None:
-        from ..uncertainty import check_spec
-        from ._problem import scenario_params
-
         for sc in scenarios:
             check_spec(robust.spec, scenario_params(params, sc), sc, sim.noise_sigma)
     base = dataclasses.replace(controller.default_gains(), **cfg.initial)
@@ -139,7 +140,8 @@ def build(cfg: TuneConfig, lambdas: tuple[float, ...] | None = None, params: Any
     return Setup(cfg=cfg, problem=problem, data=data, weights=weights, theta0=theta0,
                  runs=tuple(runs), mode=mode, seed_key=jax.random.PRNGKey(cfg.seed),
                  step=step, optimizer=opt,
-                 scenario_names=tuple(s.name for s in cfg.scenarios))  # fmt: skip
+                 scenario_names=tuple(s.name for s in cfg.scenarios),
+                 notices=tuple(notices))  # fmt: skip
 
 
 @functools.lru_cache(maxsize=16)
@@ -170,11 +172,12 @@ def history_rows(setup: Setup, info: dict[str, Any], iteration: int, lr: float,
     for r, run in enumerate(setup.runs):
         row: dict[str, Any] = {"iteration": iteration, "run": r, "start": run["start"],
                                "lambda": run["lambda"], "J": float(info["J"][r])}  # fmt: skip
+        per = info["aux"]["scenarios"]
         for t in TERMS:
-            row[t] = float(np.sum([info["aux"][f"s{i}/{t}"][r] * float(setup.data.scenario_weights[i])
-                                   for i in range(len(setup.scenario_names))]))  # fmt: skip
-        row["eta_ess_K"] = float(info["aux"]["s0/eta_ess_K"][r])
-        row["p_sys_W"] = float(info["aux"]["s0/p_sys_W"][r])
+            row[t] = float(np.sum([per[i][t][r] * float(setup.data.scenario_weights[i])
+                                   for i in range(len(per))]))  # fmt: skip
+        row["eta_ess_K"] = float(per[0]["eta_ess_K"][r])
+        row["p_sys_W"] = float(per[0]["p_sys_W"][r])
         row["grad_norm"] = float(info["grad_norm"][r])
         row["accepted"] = bool(info["ok"][r])
         row["lr"] = lr
@@ -207,8 +210,6 @@ def iterate(setup: Setup, state: TuneState, record: dict[str, Any], until: int,
             clock: Callable[[], float] | None = None) -> TuneState:  # fmt: skip
     """Step until ``state.iteration == until``. ``on_step(state, rows, messages)`` runs after
     each step (progress, checkpoints); it returns True to stop early."""
-    import time
-
     clock = clock or time.perf_counter
     sched = make_schedule_fn(setup)
     while int(state.iteration) < until:
@@ -237,3 +238,17 @@ def final_evaluation(setup: Setup, thetas: Any, key: Any) -> tuple[np.ndarray, d
     """J and per-scenario metrics of log-gains [R, n] with a fixed key (noise as configured)."""
     J, aux = evaluate(setup.problem, jnp.asarray(thetas), setup.weights, key, setup.data)
     return np.asarray(J), jax.tree_util.tree_map(np.asarray, aux)
+
+
+def scenario_metrics(setup: Setup, aux: dict[str, Any], r: int) -> dict[str, dict[str, float]]:
+    """Run ``r``'s metrics per scenario name, from a batched ``aux``."""
+    return {name: {k: float(v[r]) for k, v in m.items()}
+            for name, m in zip(setup.scenario_names, aux["scenarios"], strict=True)}  # fmt: skip
+
+
+def trajectories(setup: Setup, theta: Any, key: Any) -> list[Any]:
+    """One trajectory per tuning scenario at log-gains ``theta`` (noise as configured)."""
+    g = setup.gains(theta)
+    return [simulate(setup.problem.plant, setup.problem.controller,
+                     scenario_params(setup.data.params, sc), g, sc, key, setup.problem.sim)
+            for sc in setup.data.scenarios]  # fmt: skip

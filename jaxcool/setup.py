@@ -1,0 +1,234 @@
+"""The setup layer: names and files -> a typed ``Study`` ready to ``simulate``.
+
+Every entry point (the CLI, tuning, sweeps, reproductions, benchmarks, experiments, tests)
+builds its closed loop here, so each of these rules exists once:
+
+- the parameters: a bundled set or a parameter TOML, the load-torque model (``quadratic_loads``),
+  then ``--set``-style overrides;
+- the scenario's minimum pump speed ``omega_po`` is applied to the parameters
+  (``scenario_params``) unless the user set ``omega_po`` explicitly;
+- a duration override caps the settling time at half of it (``shorten``), with a notice;
+- controllers defined for the physical plants only are refused on the ``paper`` plant
+  (``check_compatible``);
+- the ``SimConfig`` (the one source of ``control_dt``) is built from a ``[sim]`` table
+  (``sim_config``);
+- a relative file name in a config file is resolved against that file's folder.
+
+Example:
+    >>> study = resolve(controller="pid", scenario="paper-test2", duration=60.0)
+    >>> traj = simulate(*study.loop, jax.random.PRNGKey(0), study.sim)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import jax.numpy as jnp
+
+from ._params import get_params, with_overrides
+from ._pytree import replace
+from ._scenario import Scenario, get_scenario, scenario_from_dict
+from ._simulate import SimConfig
+from ._validate import check_choice, check_keys, check_number, resolve_path, where
+from .controllers import Controller, get_controller
+from .io.files import read_toml
+from .plants import Plant, get_plant
+
+#: Load-torque models of the pump and fan (``--load``, ``load`` in a sweep config).
+LOAD_MODELS = ("constant", "quadratic")
+#: Nominal speeds at which ``quadratic_loads`` keeps the constant model's torque [rad/s]:
+#: the bench set's operating point at 12 kW.
+QUADRATIC_NOMINAL_SPEED = {"pump": 42.0, "fan": 155.0}
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    """A resolved closed loop: everything ``simulate`` takes but the key.
+
+    ``params`` already carry the scenario's ``omega_po`` (unless it was set explicitly);
+    ``notices`` are the changes the user did not ask for in so many words (a moved settling
+    time), for the caller to print."""
+
+    plant: Plant
+    controller: Controller
+    params: Any  # PlantParams, Python floats (cast to a dtype before simulating)
+    gains: Any
+    scenario: Scenario
+    sim: SimConfig
+    notices: tuple[str, ...] = ()
+
+    @property
+    def loop(self) -> tuple[Any, Any, Any, Any, Any]:
+        """``(plant, controller, params, gains, scenario)``: ``simulate``'s first arguments."""
+        return self.plant, self.controller, self.params, self.gains, self.scenario
+
+
+def quadratic_loads(params: Any) -> Any:
+    """Replace constant load torques by T_L2 * omega^2 with the same torque at the nominal
+    speed of ``QUADRATIC_NOMINAL_SPEED``."""
+
+    def q(motor: Any, omega_nom: float) -> Any:
+        return replace(motor, T_L0=0.0 * motor.T_L0, T_L2=motor.T_L0 / omega_nom**2)
+
+    return replace(params, pump=q(params.pump, QUADRATIC_NOMINAL_SPEED["pump"]),
+                   fan=q(params.fan, QUADRATIC_NOMINAL_SPEED["fan"]))  # fmt: skip
+
+
+def load_params(spec: Any = "bench", overrides: Mapping[str, float] | None = None,
+                load: str = "constant", source: str | Path | None = None) -> Any:  # fmt: skip
+    """A parameter set: a bundled name, a ``PlantParams``, or a TOML file (``base = "bench"`` +
+    tables; relative to the folder of ``source``, the file naming it), then the load model,
+    then dotted-path ``overrides``."""
+    check_choice("load", load, LOAD_MODELS)
+    if isinstance(spec, str) and spec.endswith(".toml"):
+        data = read_toml(resolve_path(spec, source))
+        params = with_overrides(get_params(data.pop("base", "bench")), data)
+    elif isinstance(spec, str):
+        params = get_params(spec)
+    else:
+        params = spec
+    if load == "quadratic":
+        params = quadratic_loads(params)
+    return with_overrides(params, dict(overrides or {}))
+
+
+def load_scenario(spec: Any = "paper-test2", source: str | Path | None = None) -> Scenario:
+    """A scenario: a bundled name, a TOML file (relative to ``source``'s folder), an inline
+    table (dict) or a ``Scenario``."""
+    if isinstance(spec, Scenario):
+        return spec
+    if isinstance(spec, dict):
+        return scenario_from_dict(spec)
+    return get_scenario(resolve_path(spec, source))
+
+
+def shorten_with_notice(scenario: Scenario, duration: float | None = None,
+                        settle: float | None = None, name: str = "duration"
+                        ) -> tuple[Scenario, str | None]:  # fmt: skip
+    """``shorten``, and a notice when it moved the settling time the user did not give."""
+    if duration is None and settle is None:
+        return scenario, None
+    d = scenario.duration if duration is None else float(check_number(name, duration, 0.0,
+                                                                       lo_open=True))  # fmt: skip
+    settle_name = name.rsplit("duration", 1)[0] + "settle"  # "--duration" -> "--settle"
+    if settle is None:
+        s = min(scenario.settle, d / 2)
+    else:
+        s = float(check_number(settle_name, settle, 0.0))
+    if s >= d:
+        raise ValueError(f"{settle_name} = {s:g} s: must be below the duration {d:g} s of "
+                         f"scenario '{scenario.name}'")  # fmt: skip
+    notice = None
+    if settle is None and s != scenario.settle:
+        notice = (f"{scenario.name}: settling time moved from {scenario.settle:g} s to {s:g} s, "
+                  f"half the {name} {d:g} s (metrics are taken after it)")  # fmt: skip
+    return replace(scenario, duration=d, settle=s), notice
+
+
+def shorten(scenario: Scenario, duration: float | None = None,
+            settle: float | None = None) -> Scenario:  # fmt: skip
+    """``scenario`` with a new ``duration`` [s] and ``settle`` [s]; without ``settle`` the
+    settling time is capped at half the duration. Raises ``ValueError`` for a duration <= 0
+    or a settling time not below the duration."""
+    return shorten_with_notice(scenario, duration, settle)[0]
+
+
+def scenario_params(params: Any, scenario: Scenario, explicit: bool = False) -> Any:
+    """``params`` with the scenario's minimum pump speed ``omega_po`` (paper-test2 runs the
+    pump around 40 rad/s), unless it sets none or ``explicit`` (the user set omega_po). Works
+    on traced parameters (the tuning objective applies it per scenario inside jit)."""
+    if scenario.omega_po is None or explicit:
+        return params
+    if isinstance(params.C_e, (int, float)):  # host values stay Python floats
+        return replace(params, omega_po=float(scenario.omega_po))
+    dtype = jnp.asarray(params.C_e).dtype
+    return replace(params, omega_po=jnp.asarray(scenario.omega_po, dtype))
+
+
+def check_compatible(plant: Plant, controller: Controller, name: str = "controller") -> None:
+    """Refuse a controller defined for the physical plants only on the ``paper`` plant."""
+    if getattr(controller, "physical_plants_only", False) and plant.name == "paper":
+        raise ValueError(
+            f"{name} = '{controller.name}' is defined for the physical plants (hydraulic, "
+            "hydraulic+valves), not 'paper': on the 'paper' plant the valve input acts on the "
+            "speed with the opposite sign (eq. 14), so its pump and fan loops run away"
+        )
+
+
+def resolve_gains(controller: Controller, overrides: Mapping[str, float] | None = None,
+                  name: str = "gain") -> Any:  # fmt: skip
+    """The controller's default gains with ``overrides`` (finite numbers, known names)."""
+    gains = controller.default_gains()
+    if not overrides:
+        return gains
+    names = [f.name for f in dataclasses.fields(gains)]
+    for k, v in overrides.items():
+        if k not in names:
+            raise ValueError(f"{name} '{k}': unknown gain for controller '{controller.name}'; "
+                             f"valid: {', '.join(names)}")  # fmt: skip
+        check_number(f"{name} '{k}'", v, error=ValueError)
+    return dataclasses.replace(gains, **{k: float(v) for k, v in overrides.items()})
+
+
+def sim_config(table: Mapping[str, Any] | SimConfig | None = None,
+               source: str | Path | None = None, path: str = "sim",
+               **fixed: Any) -> SimConfig:  # fmt: skip
+    """The one ``SimConfig`` of a run: a ``[sim]`` table (any ``SimConfig`` field; a zero
+    ``substeps`` means the plant's default) plus ``fixed`` fields set by the caller."""
+    if isinstance(table, SimConfig):
+        return dataclasses.replace(table, **fixed) if fixed else table
+    fields = [f.name for f in dataclasses.fields(SimConfig)]
+    table = dict(check_keys(where(source, path), dict(table or {}), fields))
+    if table.get("substeps") == 0:
+        table["substeps"] = None
+    for k, v in table.items():
+        if isinstance(v, bool) != isinstance(getattr(SimConfig(), k), bool) and v is not None:
+            raise ValueError(f"{where(source, f'{path}.{k}')} = {v!r}: wrong type")
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ValueError(f"{where(source, f'{path}.{k}')} = {v!r}: must be finite")
+    try:
+        return SimConfig(**{**table, **fixed})
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{where(source, path)}: {e}") from None
+
+
+def resolve(plant: str = "hydraulic", controller: str = "backstepping", params: Any = "bench",
+            scenario: Any = "paper-test2", *, overrides: Mapping[str, float] | None = None,
+            gains: Mapping[str, float] | None = None, load: str = "constant",
+            duration: float | None = None, settle: float | None = None,
+            sim: Mapping[str, Any] | SimConfig | None = None, source: str | Path | None = None,
+            names: Mapping[str, str] | None = None) -> Study:  # fmt: skip
+    """Resolve names, files and overrides into a ``Study``.
+
+    **Arguments:**
+    - ``plant``, ``controller``: registry names (``jaxcool list``); refused together when the
+      controller is for the physical plants only and the plant is ``paper``.
+    - ``params``: a bundled set, a parameter TOML or a ``PlantParams``; ``load``: the load
+      model; ``overrides``: dotted-path values (``{"pump.J": 1e-4}``). An ``omega_po``
+      override wins over the scenario's.
+    - ``scenario``: a bundled name, a TOML file, an inline table or a ``Scenario``;
+      ``duration``, ``settle`` [s]: overrides (``shorten``: a notice says when it moves the
+      settling time).
+    - ``gains``: overrides of the controller's default gains.
+    - ``sim``: a ``[sim]`` table or a ``SimConfig``.
+    - ``source``: the config file that names these (relative files resolve against its
+      folder); ``names``: how messages name each argument (e.g. ``{"duration": "--duration"}``).
+    """
+    names = dict(names or {})
+
+    def nm(k: str) -> str:
+        return names.get(k, where(source, k))
+
+    plant_, controller_ = get_plant(plant), get_controller(controller)
+    check_compatible(plant_, controller_, nm("controller"))
+    p = load_params(params, overrides, load, source)
+    sc, notice = shorten_with_notice(load_scenario(scenario, source), duration, settle,
+                                     nm("duration"))  # fmt: skip
+    p = scenario_params(p, sc, explicit="omega_po" in (overrides or {}))
+    return Study(plant=plant_, controller=controller_, params=p,
+                 gains=resolve_gains(controller_, gains, nm("gains")), scenario=sc,
+                 sim=sim_config(sim, source), notices=(notice,) if notice else ())  # fmt: skip
