@@ -108,7 +108,7 @@ def forward(case: dict) -> dict:
             "us_per_sample_per_traj": rt["min_s"] / (n * B) * 1e6,
             "traj_sim_s_per_s": B * loop.duration / rt["min_s"],
             "state_dtype": str(traj.state.dT_e.dtype),
-            "all_finite": bool(np.all(np.asarray(traj.first_nonfinite) < 0)),
+            "all_sound": bool(np.all(np.asarray(traj.sound))),
             "rss_MB": rss_mb(), "xla_memory": memory_stats(exe),
         }  # fmt: skip
         if B == max(case["batches"]):

@@ -26,9 +26,6 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxcool as jc
-from jaxcool._actuator import clip_opening
-from jaxcool._simulate import _noisy
-from jaxcool.plants._base import Disturbance
 
 PLANT = "hydraulic"
 CONTROLLER = "backstepping"
@@ -100,25 +97,19 @@ def batch_keys(batch: int, seed: int = 0) -> Any:
     return jax.random.split(jax.random.PRNGKey(seed), batch)
 
 
-def dist_at(scenario: Any, t: Any) -> Disturbance:
-    Q_in, Q_o, T_inf = scenario.disturbances(t)
-    return Disturbance(Q_in=Q_in, Q_o=Q_o, T_inf=T_inf)
+#: The scenario's disturbances at time t (a peer integrates the plant with them).
+dist_at = jc.disturbance_at
 
 
 def control_sample(loop: Loop, k: Any, state: Any, cstate: Any, params: Any, gains: Any,
                    scenario: Any, key: Any, sigma: Any) -> tuple[Any, Any, Any]:  # fmt: skip
-    """What ``jaxcool._simulate.simulate``'s ``sample()`` does before integrating: measure (+ noise
-    of standard deviation ``sigma``, a dynamic value so that sigma = 0 does the same work), control,
-    clip, hold. Returns (held input u, new controller state, T_ed - T_e at the sample)."""
-    dtype = jnp.asarray(params.C_e).dtype
-    t_k = k.astype(dtype) * jnp.asarray(loop.config.control_dt, dtype)
-    dist = dist_at(scenario, t_k)
-    T_ed = scenario.T_ed(t_k)
-    meas = _noisy(loop.plant.measure(state, params, dist), key, k, sigma, dtype)
-    cmd, cstate, _ = loop.ctrl(t_k, meas, jc.Reference(T_ed=T_ed), cstate, params, gains)
-    applied = jc.Command(X_p=clip_opening(cmd.X_p)[0], X_f=clip_opening(cmd.X_f)[0])
-    u = loop.plant.hold(applied, state, params)
-    return u, cstate, T_ed - (params.T_ref + state.dT_e)
+    """What ``jaxcool.simulate`` does at a control sample before integrating
+    (``jaxcool.control_step``): measure (+ noise of standard deviation ``sigma``, a dynamic value
+    so that sigma = 0 does the same work), control, clip, hold. Returns (held input u, new
+    controller state, T_ed - T_e at the sample)."""
+    cs = jc.control_step(loop.plant, loop.ctrl, k, state, cstate, params, params, gains, scenario,
+                         key, sigma, loop.config.control_dt)  # fmt: skip
+    return cs.u, cs.cstate, cs.T_ed - (params.T_ref + state.dT_e)
 
 
 def tuning_cost_from_metrics(m: dict) -> Any:

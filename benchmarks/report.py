@@ -51,11 +51,11 @@ def tables(cases: dict) -> dict[str, str]:
     out = {}
     rows = [[r["dtype"], "on" if r["x64"] else "off", r["batch"], _fmt(r["lower_s"], ".1f"),
              _fmt(r["compile_s"], ".1f"), _fmt(r["min_s"], ".3f"), _fmt(r["rk4_steps_per_s"]),
-             _fmt(r["us_per_sample_per_traj"], ".2f"), r["state_dtype"], r["all_finite"]]
+             _fmt(r["us_per_sample_per_traj"], ".2f"), r["state_dtype"], r.get("all_sound", r.get("all_finite"))]
             for r in _forward_rows(cases)]  # fmt: skip
     if rows:
         out["forward"] = table(["dtype", "x64", "batch", "lower s", "compile s", "run s",
-                                "RK4 steps/s", "us/sample/traj", "state", "finite"], rows)  # fmt: skip
+                                "RK4 steps/s", "us/sample/traj", "state", "sound"], rows)  # fmt: skip
 
     rows = []
     for name, c in sorted(cases.items(), key=lambda kv: (kv[1].get("case", {}).get("mode", ""),

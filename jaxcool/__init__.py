@@ -5,7 +5,9 @@ The pipeline: scenario + parameters + controller -> ``simulate`` -> ``Trajectory
 """
 
 from ._integrate import rk4_step as rk4_step
+from ._integrate import SOLVERS as SOLVERS
 from ._integrate import rk4_steps as rk4_steps
+from ._metrics import Outcome as Outcome
 from ._metrics import metrics as metrics
 from ._metrics import status as status
 from ._params import MotorParams as MotorParams
@@ -21,13 +23,22 @@ from ._scenario import Profile as Profile
 from ._scenario import Scenario as Scenario
 from ._scenario import get_scenario as get_scenario
 from ._scenario import scenario_from_dict as scenario_from_dict
+from ._motor import steady_pressure as steady_pressure
+from ._simulate import ControlSample as ControlSample
 from ._simulate import SimConfig as SimConfig
 from ._simulate import Trajectory as Trajectory
+from ._simulate import add_noise as add_noise
+from ._simulate import control_step as control_step
+from ._simulate import disturbance_at as disturbance_at
+from ._simulate import hydraulic_power as hydraulic_power
+from ._simulate import n_samples as n_samples
 from ._simulate import simulate as simulate
-from .controllers import Command as Command
+from ._signals import Command as Command
+from ._signals import ControllerInfo as ControllerInfo
+from ._signals import Disturbance as Disturbance
+from ._signals import Measurement as Measurement
+from ._signals import Reference as Reference
 from .controllers import Controller as Controller
-from .controllers import Measurement as Measurement
-from .controllers import Reference as Reference
 from .controllers import get_controller as get_controller
 from .plants import Plant as Plant
 from .plants import PlantState as PlantState

@@ -44,3 +44,9 @@ def rk4_steps(f: Callable[[Any, Any], Any], t0: Any, y0: Any, dt: Any, n: int) -
 
     d, _ = jax.lax.scan(body, _tm(jnp.zeros_like, y0), jnp.arange(n))
     return _tm(jnp.add, y0, d)
+
+
+#: The fixed-cost integrators ``simulate`` can use over one control sample (``SimConfig.solver``).
+#: Each is called as ``solve(f, t0, y0, dt, n)`` with ``f(t, y)`` the vector field of the plant
+#: state and its power-flow quadrature (input held), ``n`` sub-steps of ``dt``; it returns y.
+SOLVERS: dict[str, Callable[..., Any]] = {"rk4": rk4_steps}

@@ -7,11 +7,24 @@ of the trajectory (``metrics``); the max-type ones are differentiable almost eve
 
 from __future__ import annotations
 
+import enum
 from typing import Any
 
 import jax.numpy as jnp
 
 from ._pytree import pytree_dataclass, replace
+
+
+class Outcome(enum.IntEnum):
+    """How a trajectory ended; ``Trajectory.outcome`` holds the code, ``first_bad`` the sample.
+
+    A run that is not ``SOUND`` is frozen at its last sound state from ``first_bad`` on, so its
+    arrays stay finite; its metrics describe that frozen run and must not be trusted.
+    """
+
+    SOUND = 0  #: every step finite and within the physical bounds
+    NONFINITE = 1  #: a step produced NaN or inf
+    OUT_OF_BOUNDS = 2  #: a step left the physical bounds (``Plant.within_bounds``): blown up
 
 
 @pytree_dataclass
@@ -107,10 +120,20 @@ def metrics(traj: Any) -> dict[str, Any]:
 
 
 def status(traj: Any) -> dict[str, Any]:
-    """Per-trajectory health: finite or not, where it stopped being finite, limit counts."""
+    """Per-trajectory health (arrays under vmap).
+
+    ``outcome``: the ``jaxcool.Outcome`` code (0 sound, 1 non-finite, 2 out of the physical
+    bounds); ``sound``: outcome 0, the run can be trusted; ``finite``: no step produced NaN or
+    inf (a run that blew up within floating-point range is finite but not sound);
+    ``first_bad_sample``: the control sample where the run stopped being sound, -1 if none;
+    ``guard_samples``, ``saturated_samples``: samples where a controller guard, or any actuator
+    limit, acted; ``limit_events``: every limit that acted, summed over samples.
+    """
     return {
-        "finite": traj.first_nonfinite < 0,
-        "first_nonfinite_sample": traj.first_nonfinite,
+        "outcome": traj.outcome,
+        "sound": traj.outcome == Outcome.SOUND,
+        "finite": traj.outcome != Outcome.NONFINITE,
+        "first_bad_sample": traj.first_bad,
         "guard_samples": traj.acc.guard,
         "limit_events": traj.acc.limit,
         "saturated_samples": traj.acc.sat,

@@ -20,16 +20,17 @@ import jax
 import jax.numpy as jnp
 
 from ._actuator import clip_opening
-from ._integrate import rk4_steps
-from ._metrics import Accumulator, accumulate, init_accumulator
+from ._integrate import SOLVERS
+from ._metrics import Accumulator, Outcome, accumulate, init_accumulator
 from ._params import PlantParams, cast
 from ._pytree import pytree_dataclass, static_field
 from ._scenario import Scenario
-from .controllers._base import Command, Controller, Measurement, Reference
-from .plants._base import Disturbance, Flows, Plant, PlantState
+from ._signals import Command, ControllerInfo, Disturbance, Measurement, Reference
+from .controllers._base import Controller
+from .plants._base import Flows, Plant, PlantState
 
 #: Sensor noise of the paper: band-limited white noise of power 1e-5 sampled at 5 ms, i.e. a
-#: variance of 1e-5 / 5e-3 = 2e-3 (sigma = 0.0447) in each sensor's unit.
+#: variance of 1e-5 / 5e-3 = 2e-3 (sigma = 0.0447) in each sensor's unit (docs/model.md).
 PAPER_NOISE_SIGMA = math.sqrt(1e-5 / 5e-3)
 #: The measured channels that get noise (T_e, T_r, T_inf [K], omega_p, omega_f [rad/s]); the
 #: pressure transducers are taken as noise-free (the paper does not say which sensors are noisy).
@@ -40,12 +41,13 @@ NOISY_CHANNELS = ("T_e", "T_r", "T_inf", "omega_p", "omega_f")
 class SimConfig:
     """Static simulation settings (changing them recompiles).
 
-    ``control_dt``: controller sample period [s]; ``substeps``: RK4 sub-steps per sample (None:
-    the plant's default sub-step); ``save_every``: keep every N-th sample in the trajectory;
-    ``noise``: add sensor noise; ``noise_sigma``: its standard deviation (sensor units);
-    ``checkpoint``: rematerialise each saved block in reverse mode (bounded memory);
-    ``soft_peak_tau``: temperature [K] of the smooth peak error (``jaxcool.metrics`` key
-    ``soft_peak_K``, the differentiable stand-in for ``eta_ess_K`` used by tuning costs).
+    ``control_dt``: controller sample period [s], the one source of the period (controllers
+    receive it at every call); ``solver``: the integrator (``jaxcool.SOLVERS``: ``rk4``, ...);
+    ``substeps``: its sub-steps per sample (None: the plant's default sub-step); ``save_every``:
+    keep every N-th sample in the trajectory; ``noise``: add sensor noise; ``noise_sigma``: its
+    standard deviation (sensor units); ``checkpoint``: rematerialise each saved block in reverse
+    mode (bounded memory); ``soft_peak_tau``: temperature [K] of the smooth peak error
+    (``jaxcool.metrics`` key ``soft_peak_K``, the differentiable stand-in for ``eta_ess_K``).
     """
 
     control_dt: float = 5.0e-3
@@ -55,6 +57,7 @@ class SimConfig:
     noise_sigma: float = PAPER_NOISE_SIGMA
     checkpoint: bool = True
     soft_peak_tau: float = 0.05
+    solver: str = "rk4"
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.control_dt) and self.control_dt > 0):
@@ -67,6 +70,8 @@ class SimConfig:
             raise ValueError(f"noise_sigma = {self.noise_sigma!r} must be finite and >= 0")
         if not (math.isfinite(self.soft_peak_tau) and self.soft_peak_tau > 0):
             raise ValueError(f"soft_peak_tau = {self.soft_peak_tau!r} K must be finite and > 0")
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver = {self.solver!r}; valid: {', '.join(SOLVERS)}")
 
     def n_substeps(self, plant: Plant) -> int:
         if self.substeps is not None:
@@ -84,12 +89,12 @@ class Trajectory:
     command: Command  # valve openings applied (clipped to [0, 1])
     T_ed: Any  # reference [K]
     dist: Disturbance  # Q_in, Q_o [W], T_inf [K]
-    info: dict  # controller signals at the saved samples
+    info: ControllerInfo  # controller signals at the saved samples
     final_state: PlantState
     quad: Flows  # time integrals of the flows over the run [J]
     acc: Accumulator  # running metric sums at the control rate
-    first_nonfinite: Any  # first control sample whose step was not finite (or left
-    #                       STATE_BOUND), -1 if none
+    outcome: Any  # an ``Outcome`` code (int32)
+    first_bad: Any  # first control sample whose step was not sound, -1 if none
     T_ref: Any  # offset of the temperature states [K]
     duration: float = static_field(default=0.0)  # simulated time [s]
     control_dt: float = static_field(default=5e-3)
@@ -107,6 +112,11 @@ class Trajectory:
         """Radiator temperature at the saved samples [K]."""
         return self.state.dT_r + jnp.expand_dims(self.T_ref, -1)
 
+    @property
+    def sound(self) -> Any:
+        """Whether every step was finite and within the physical bounds."""
+        return self.outcome == Outcome.SOUND
+
 
 def _dtype_of(params: PlantParams) -> Any:
     return jnp.asarray(params.C_e).dtype
@@ -117,35 +127,104 @@ def _all_finite(tree: Any) -> Any:
     return functools.reduce(jnp.logical_and, [jnp.all(jnp.isfinite(x)) for x in leaves])
 
 
-#: Largest |state component| (SI: K, rad/s, Pa) of a sound run; the physical ones stay below
-#: ~1e8. Past it a run has blown up (an RK4 step beyond its stability limit) and is frozen.
-STATE_BOUND = 1.0e12
+#: Largest |state component| (SI: K, rad/s, Pa, A, m, m/s) the vector field is ever evaluated
+#: at. Far beyond every physical bound (``Plant.within_bounds``), it only keeps a blowing-up
+#: step's arithmetic finite.
+STATE_CLAMP = 1.0e12
 
 
-def _within_bound(tree: Any) -> Any:
-    leaves = jax.tree_util.tree_leaves(tree)
-    return functools.reduce(jnp.logical_and,
-                            [jnp.all(jnp.abs(x) <= STATE_BOUND) for x in leaves])  # fmt: skip
-
-
-def _bounded(tree: Any) -> Any:
-    """The state clipped to +-STATE_BOUND (the identity, with gradient 1, on a sound run). The
+def _clamped(tree: Any) -> Any:
+    """The state clipped to +-STATE_CLAMP (the identity, with gradient 1, on a sound run). The
     vector field of a run that is blowing up then never sees an overflow: every value in the
     step stays finite, so the zero cotangent that the freeze gives the failed step yields a zero
     gradient, not 0 * inf = NaN (a failed Monte Carlo sample must not poison the gradient)."""
-    return jax.tree_util.tree_map(lambda x: jnp.clip(x, -STATE_BOUND, STATE_BOUND), tree)
+    return jax.tree_util.tree_map(lambda x: jnp.clip(x, -STATE_CLAMP, STATE_CLAMP), tree)
 
 
-def _noisy(meas: Measurement, key: Any, k: Any, sigma: float, dtype: Any) -> Measurement:
+def add_noise(meas: Measurement, key: Any, k: Any, sigma: Any) -> Measurement:
+    """``meas`` with the sensor noise of control sample ``k``: sigma * N(0, 1) on each of
+    ``NOISY_CHANNELS``, drawn from ``fold_in(key, k)``."""
+    dtype = jnp.asarray(meas.T_e).dtype
     z = sigma * jax.random.normal(jax.random.fold_in(key, k), (len(NOISY_CHANNELS),), dtype)
     return dataclasses.replace(
         meas, **{name: getattr(meas, name) + z[i] for i, name in enumerate(NOISY_CHANNELS)}
     )
 
 
+def disturbance_at(scenario: Scenario, t: Any) -> Disturbance:
+    """The scenario's exogenous inputs at time ``t`` [s]."""
+    Q_in, Q_o, T_inf = scenario.disturbances(t)
+    return Disturbance(Q_in=Q_in, Q_o=Q_o, T_inf=T_inf)
+
+
 def n_samples(scenario: Scenario, config: SimConfig) -> int:
     """Number of control samples of a run (time is an integer sample count)."""
     return int(round(scenario.duration / config.control_dt))
+
+
+@pytree_dataclass
+class ControlSample:
+    """What happens at a control sample before the plant is integrated over it."""
+
+    t: Any  # sample time [s]
+    meas: Measurement  # what the controller saw
+    applied: Command  # the clipped openings
+    u: Any  # the plant input held over the sample (``Plant.hold``)
+    cstate: Any  # the controller's new state
+    info: ControllerInfo
+    n_clipped: Any  # how many openings the actuator clipped (0, 1 or 2)
+    T_ed: Any  # reference [K]
+    dist: Disturbance  # disturbances at t
+
+
+def control_step(plant: Plant, controller: Controller, k: Any, state: PlantState, cstate: Any,
+                 params: PlantParams, model: PlantParams, gains: Any, scenario: Scenario,
+                 key: Any, sigma: Any, control_dt: float) -> ControlSample:  # fmt: skip
+    """One control sample k: measure (+ noise of standard deviation ``sigma`` from ``key``;
+    ``sigma=None``: no noise), control (the law sees ``model``, the plant runs on ``params``),
+    clip, hold. ``simulate`` runs this, then integrates the plant over the sample with the
+    input held."""
+    dtype = _dtype_of(params)
+    t_k = k.astype(dtype) * jnp.asarray(control_dt, dtype)
+    dist = disturbance_at(scenario, t_k)
+    T_ed = scenario.T_ed(t_k)
+    meas = plant.measure(state, params, dist)
+    if sigma is not None:
+        meas = add_noise(meas, key, k, sigma)
+    cmd, cstate_new, info = controller(t_k, meas, Reference(T_ed=T_ed), cstate, model, gains,
+                                       control_dt)  # fmt: skip
+    X_p, sat_p = clip_opening(cmd.X_p)
+    X_f, sat_f = clip_opening(cmd.X_f)
+    applied = Command(X_p=X_p, X_f=X_f)
+    return ControlSample(t=t_k, meas=meas, applied=applied, u=plant.hold(applied, state, params),
+                         cstate=cstate_new, info=info,
+                         n_clipped=sat_p.astype(dtype) + sat_f.astype(dtype), T_ed=T_ed,
+                         dist=dist)  # fmt: skip
+
+
+@pytree_dataclass
+class _Carry:
+    """The scan carry: everything one control sample hands to the next."""
+
+    state: PlantState
+    quad: Flows
+    cstate: Any
+    acc: Accumulator
+    outcome: Any
+    first_bad: Any
+
+
+@pytree_dataclass
+class _Record:
+    """What a saved sample keeps."""
+
+    t: Any
+    state: PlantState
+    meas: Measurement
+    command: Command
+    T_ed: Any
+    dist: Disturbance
+    info: ControllerInfo
 
 
 @functools.partial(jax.jit, static_argnames=("plant", "controller", "config"))
@@ -195,53 +274,44 @@ def simulate(
     n = n_samples(scenario, config)
     n_blocks, rem = divmod(n, config.save_every)
     settle = jnp.asarray(scenario.settle, dtype)
-    noise_scale = jnp.asarray(noise_scale, dtype)
+    sigma = config.noise_sigma * jnp.asarray(noise_scale, dtype) if config.noise else None
+    solve = SOLVERS[config.solver]
 
-    def dist_at(t: Any) -> Disturbance:
-        Q_in, Q_o, T_inf = scenario.disturbances(t)
-        return Disturbance(Q_in=Q_in, Q_o=Q_o, T_inf=T_inf)
-
-    def sample(carry: tuple, k: Any) -> tuple[tuple, tuple]:
+    def sample(c: _Carry, k: Any) -> tuple[_Carry, _Record]:
         """One control sample k: measure, control, hold, integrate, account."""
-        state, quad, cstate, acc, bad = carry
-        t_k = k.astype(dtype) * Ts
-        dist = dist_at(t_k)
-        T_ed = scenario.T_ed(t_k)
-        meas = plant.measure(state, params, dist)
-        if config.noise:
-            meas = _noisy(meas, key, k, config.noise_sigma * noise_scale, dtype)
-        cmd, cstate_new, info = controller(t_k, meas, Reference(T_ed=T_ed), cstate, model, gains)
-        X_p, sat_p = clip_opening(cmd.X_p)
-        X_f, sat_f = clip_opening(cmd.X_f)
-        applied = Command(X_p=X_p, X_f=X_f)
-        u = plant.hold(applied, state, params)
+        cs = control_step(plant, controller, k, c.state, c.cstate, params, model, gains,
+                          scenario, key, sigma, config.control_dt)  # fmt: skip
 
         def f(t: Any, y: tuple) -> tuple:
-            return plant.vector_field(t, _bounded(y[0]), u, params, dist_at(t))
+            return plant.vector_field(t, _clamped(y[0]), cs.u, params,
+                                      disturbance_at(scenario, t))  # fmt: skip
 
-        new_state, new_quad = rk4_steps(f, t_k, (state, quad), dt, m)
-        ok = _all_finite((new_state, new_quad)) & _within_bound(new_state)
-        # A non-finite or blown-up step freezes the run at its last sound state and is reported.
-        new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_state, state)
-        new_quad = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_quad, quad)
-        bad = jnp.where((bad < 0) & ~ok, k.astype(bad.dtype), bad)
-        limit = info.get("limit", jnp.zeros((), dtype))
-        guard = info.get("guard", jnp.zeros((), dtype))
-        d_energy = (new_quad.hyd_p + new_quad.hyd_f) - (quad.hyd_p + quad.hyd_f)
-        T_e = params.T_ref + state.dT_e
-        acc = accumulate(acc, T_ed - T_e, t_k >= settle, d_energy,
-                         sat_p | sat_f | (limit > 0), guard,
-                         limit + sat_p.astype(dtype) + sat_f.astype(dtype),
+        new_state, new_quad = solve(f, cs.t, (c.state, c.quad), dt, m)
+        finite = _all_finite((new_state, new_quad))
+        ok = finite & plant.within_bounds(new_state, params)
+        # An unsound step freezes the run at its last sound state and is reported.
+        new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_state, c.state)
+        new_quad = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_quad, c.quad)
+        first = (c.first_bad < 0) & ~ok
+        outcome = jnp.where(first, jnp.where(finite, Outcome.OUT_OF_BOUNDS, Outcome.NONFINITE),
+                            c.outcome).astype(c.outcome.dtype)  # fmt: skip
+        first_bad = jnp.where(first, k.astype(c.first_bad.dtype), c.first_bad)
+        limit, guard = cs.info.limit, cs.info.guard
+        d_energy = (new_quad.hyd_p + new_quad.hyd_f) - (c.quad.hyd_p + c.quad.hyd_f)
+        T_e = params.T_ref + c.state.dT_e
+        acc = accumulate(c.acc, cs.T_ed - T_e, cs.t >= settle, d_energy,
+                         (cs.n_clipped > 0) | (limit > 0), guard, limit + cs.n_clipped,
                          config.soft_peak_tau)  # fmt: skip
-        record = (t_k, state, meas, applied, T_ed, dist, info)
-        return (new_state, new_quad, cstate_new, acc, bad), record
+        record = _Record(t=cs.t, state=c.state, meas=cs.meas, command=cs.applied, T_ed=cs.T_ed,
+                         dist=cs.dist, info=cs.info)  # fmt: skip
+        return _Carry(new_state, new_quad, cs.cstate, acc, outcome, first_bad), record
 
-    def block(carry: tuple, b: Any) -> tuple[tuple, tuple]:
+    def block(carry: _Carry, b: Any) -> tuple[_Carry, _Record]:
         """``save_every`` samples; records the first of them."""
         k0 = b * config.save_every
         carry, record = sample(carry, k0)
 
-        def rest(c: tuple, k: Any) -> tuple[tuple, None]:
+        def rest(c: _Carry, k: Any) -> tuple[_Carry, None]:
             return sample(c, k)[0], None
 
         carry, _ = jax.lax.scan(rest, carry, k0 + jnp.arange(1, config.save_every))
@@ -252,20 +322,21 @@ def simulate(
 
     state0 = plant.init_state(params, scenario.init, dtype)
     z = jnp.zeros((), dtype)
-    carry0 = (state0, Flows(z, z, z, z), controller.init_state(model, gains, dtype),
-              init_accumulator(dtype), jnp.asarray(-1, jnp.int32))  # fmt: skip
+    carry0 = _Carry(state=state0, quad=Flows(z, z, z, z),
+                    cstate=controller.init_state(model, gains, dtype), acc=init_accumulator(dtype),
+                    outcome=jnp.asarray(Outcome.SOUND, jnp.int32),
+                    first_bad=jnp.asarray(-1, jnp.int32))  # fmt: skip
     carry, rec = jax.lax.scan(block, carry0, jnp.arange(n_blocks))
     if rem:
 
-        def tail(c: tuple, k: Any) -> tuple[tuple, None]:
+        def tail(c: _Carry, k: Any) -> tuple[_Carry, None]:
             return sample(c, k)[0], None
 
         carry, _ = jax.lax.scan(tail, carry, n_blocks * config.save_every + jnp.arange(rem))
-    state, quad, _, acc, bad = carry
-    t, st, meas, cmd, T_ed, dist, info = rec
     return Trajectory(
-        t=t, state=st, meas=meas, command=cmd, T_ed=T_ed, dist=dist, info=info,
-        final_state=state, quad=quad, acc=acc, first_nonfinite=bad, T_ref=params.T_ref,
+        t=rec.t, state=rec.state, meas=rec.meas, command=rec.command, T_ed=rec.T_ed,
+        dist=rec.dist, info=rec.info, final_state=carry.state, quad=carry.quad, acc=carry.acc,
+        outcome=carry.outcome, first_bad=carry.first_bad, T_ref=params.T_ref,
         duration=n * config.control_dt, control_dt=config.control_dt,
         save_dt=config.save_every * config.control_dt, settle=float(scenario.settle),
         soft_peak_tau=config.soft_peak_tau,

@@ -7,7 +7,7 @@ tracking errors that has a measurable coefficient, leaving exactly
 -K_e eta_e^2 - K_r eta_r^2 - K_p eta_p^2 - K_f eta_f^2. Corrupting any single B1..B49 must
 break that.
 
-How the polynomial is formed (paper-audit notes §3.1). The signals (T_e, T_r, T_inf, T_ed) are
+How the polynomial is formed (docs/backstepping-paper.md §6.1, §6.2, §8). The signals (T_e, T_r, T_inf, T_ed) are
 coefficients and the errors eta are independent variables. The unknowns (Q_in, Q_o, N_p, N_f,
 T_ed-dot) are zero, or are kept apart in the tests that say so. We take the part of V-dot of
 degree >= 2 in eta: V-dot(eta) minus its jvp at eta = 0. The expansion convention is the
@@ -25,10 +25,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxcool import _params
+from jaxcool import Command, Measurement, Reference, _params
 from jaxcool._pytree import replace
 from jaxcool.controllers import _backstepping_paper as bp
-from jaxcool.controllers._base import Command, Measurement, Reference
 
 SET = bp.BacksteppingPaper()
 NB = len(bp.B_NAMES)
@@ -226,7 +225,7 @@ def case_states(x64):
         P, K = make()
         meas, ref = make_states(P, 600, seed=11)
         law = law64(meas, ref, P, K, SET)
-        cases = np.asarray(law["case"])
+        cases = np.asarray(law.case)
         out[name] = {}
         for c in CASES:
             idx = np.flatnonzero(cases == c)[:6]
@@ -244,7 +243,7 @@ def error_samples(sigs_and_law, seed: int, E: int = 4):
     S = sigs.shape[0]
     rng = np.random.default_rng(seed)
     etas = rng.normal(size=(S, E, 4)) * np.array([1.0, 2.0, 3.0, 3.0])
-    own = np.stack([np.asarray(law[k]) for k in ("eta_e", "eta_r", "eta_p", "eta_f")], axis=1)
+    own = np.stack([np.asarray(getattr(law, k)) for k in ("eta_e", "eta_r", "eta_p", "eta_f")], axis=1)
     etas[:, 0] = own
     return jnp.asarray(etas)
 
@@ -305,7 +304,7 @@ def _ocr_variants(sig, P, K):
         "B46 without the B31 part": (
             "B46", Fj / (P.M2 * Di**2) * M1 * (Ke * (Tr - Ti) / Ce - M * D / Ce),
         ),
-        # The "eta-form" B14 (notes §3.2): valid under another expansion, not the paper's.
+        # The "eta-form" B14 (docs/backstepping-paper.md §6.2): valid under another expansion, not the paper's.
         "B14 eta-form": (
             "B14", Pj * Ke * (Tr - Ted) / (Ce * D) - K.K_p - Pj * Ke * (Te - Ted) / (Ce * D),
         ),
@@ -396,7 +395,7 @@ def test_b5_b4_expansions(case_states):
 def test_realization_gap_in_vdot(case_states, case):
     """With the u_r the fan-off commutation realizes, V-dot differs from the proof's by
     eta_r F (case I) and eta_r F - J_p K_e F eta_e eta_p/(M1 C_r x_mp Delta^2) (case II);
-    by nothing in cases III, IV (notes §3.3)."""
+    by nothing in cases III, IV (docs/backstepping-paper.md §3.2)."""
     P, K = PARAM_SETS["normalized"]()
     sc = case_states["normalized"][case]
     sigs, etas = sc[0], error_samples(sc, seed=8)
@@ -493,21 +492,21 @@ def test_full_law_matches_table1(case_states, case):
         u_r, u_p, u_f = bp.case_laws(B, e, r, p, f)[case]
         Mp = P.pump.B_m / P.pump.D_m * P.pump.C_d * P.pump.w
         Mp = Mp * np.sqrt((P.pump.P_S - float(m.P_Lp[s])) / P.pump.rho)
-        got = {k: float(law[k][s]) for k in ("eta_r", "eta_p", "eta_f", "u_r", "u_p", "u_f", "X_p")}
+        got = {k: float(getattr(law, k)[s]) for k in ("eta_r", "eta_p", "eta_f", "u_r", "u_p", "u_f", "X_p")}
         want = dict(eta_r=r, eta_p=p, eta_f=f, u_r=u_r, u_p=u_p, u_f=u_f,
                     X_p=min(max(u_p, 0.0) / Mp, 1.0))  # fmt: skip
         for k in want:
             np.testing.assert_allclose(got[k], want[k], rtol=1e-11, atol=1e-9, err_msg=k)
-        assert int(law["case"][s]) == case
+        assert int(law.case[s]) == case
         # What the commutation realizes: M1 Delta omega_bar_pd - M2 Delta_inf omega_fd.
-        u_r_real = P.M1 * (Te - Tr) * (float(law["omega_pd"][s]) - P.omega_po)
-        u_r_real -= P.M2 * (Te - Ti) * float(law["omega_fd"][s])
+        u_r_real = P.M1 * (Te - Tr) * (float(law.omega_pd[s]) - P.omega_po)
+        u_r_real -= P.M2 * (Te - Ti) * float(law.omega_fd[s])
         if case in (1, 2):  # fan off: u_r + F = M1 Delta omega_bar_pd (0 in I, -K_e eta_e in II)
             np.testing.assert_allclose(u_r_real, 0.0 if case == 1 else -u_e, atol=1e-8)
-            np.testing.assert_allclose(u_r_real, float(law["u_r"][s] + law["F"][s]), atol=1e-7)
-            assert bool(law["limit_fan_off"][s]) and not bool(law["realized"][s])
-        elif not bool(law["limit_omega_fd"][s]):
-            np.testing.assert_allclose(u_r_real, float(law["u_r"][s]), rtol=1e-10, atol=1e-7)
+            np.testing.assert_allclose(u_r_real, float(law.u_r[s] + law.F[s]), atol=1e-7)
+            assert bool(law.limits["limit_fan_off"][s]) and not bool(law.realized[s])
+        elif not bool(law.limits["limit_omega_fd"][s]):
+            np.testing.assert_allclose(u_r_real, float(law.u_r[s]), rtol=1e-10, atol=1e-7)
 
 
 def test_law_reads_the_b_terms(case_states, monkeypatch):
@@ -528,7 +527,7 @@ def test_law_reads_the_b_terms(case_states, monkeypatch):
     mm = one[0]
     sig = bp.LawSignals(mm.T_e, mm.T_r, mm.T_inf, one[1].T_ed, mm.T_e - mm.T_r, mm.T_e - mm.T_inf)
     B = real(sig, P, K, SET.T_vro)
-    np.testing.assert_allclose(bad["u_p"] - base["u_p"], -2 * B["B26"] * base["eta_e"] ** 2)
+    np.testing.assert_allclose(bad.u_p - base.u_p, -2 * B["B26"] * base.eta_e ** 2)
 
 
 def test_case_selection_at_the_boundaries():
@@ -561,7 +560,7 @@ FLOAT_OUT = ("u_e", "u_r", "u_p", "u_f", "F", "omega_pd", "omega_fd", "T_vr", "X
 
 def _outputs(P, K, meas, ref):
     out = bp.backstepping_paper_law(meas, ref, P, K, SET)
-    return jnp.stack([out[k] for k in FLOAT_OUT]), out
+    return jnp.stack([getattr(out, k) for k in FLOAT_OUT]), out
 
 
 _outputs_jit = jax.jit(_outputs)
@@ -580,9 +579,9 @@ def test_guards_keep_values_and_gradients_finite(scenario, T_ed):
     args = (P, K, bench_meas(**kw), Reference(T_ed=jnp.asarray(T_ed)))
     vals, out = _outputs_jit(*args)
     assert np.all(np.isfinite(np.asarray(vals)))
-    acted = {k for k in out if k.startswith("guard_") and bool(out[k])}
+    acted = {k for k, v in out.guards.items() if bool(v)}
     assert acted == expected
-    assert int(out["n_guard"]) == len(expected)
+    assert int(out.n_guard) == len(expected)
     leaves = jax.tree_util.tree_leaves(_outputs_grad(*args, WEIGHTS))
     assert len(leaves) == 12 and all(np.all(np.isfinite(np.asarray(x))) for x in leaves)
 
@@ -593,14 +592,14 @@ def test_openings_are_clipped_and_flagged():
     # In (14) the opening decelerates the motor, so a pump far above its target asks for
     # u_p > M_p (valve nearly starved here, M_p at its floor) ...
     hi = law(bench_meas(omega_p=140.0, P_Lp=P_S_P - 1e3), 321.0)
-    assert float(hi["X_p_raw"]) > 1.0 and float(hi["X_p"]) == 1.0
-    assert bool(hi["limit_Xp"]) and bool(hi["guard_Mp"]) and not bool(hi["realized"])
+    assert float(hi.X_p_raw) > 1.0 and float(hi.X_p) == 1.0
+    assert bool(hi.limits["limit_Xp"]) and bool(hi.guards["guard_Mp"]) and not bool(hi.realized)
     # ... and a pump far below its target gives u_p < 0: the valve closes.
     lo = law(bench_meas(omega_p=0.0), 321.0)
-    assert float(lo["u_p"]) < 0.0 and float(lo["X_p"]) == 0.0 and bool(lo["limit_up"])
+    assert float(lo.u_p) < 0.0 and float(lo.X_p) == 0.0 and bool(lo.limits["limit_up"])
     # A huge cooling demand on a small Delta: omega_pd is clipped at omega_p,max.
     sat = law(bench_meas(T_r=322.8), 310.0)
-    assert float(sat["omega_pd"]) == 150.0 and bool(sat["limit_omega_pd"])
+    assert float(sat.omega_pd) == 150.0 and bool(sat.limits["limit_omega_pd"])
 
 
 def test_gradients_match_finite_differences():
@@ -608,7 +607,7 @@ def test_gradients_match_finite_differences():
     P, K = f64(_params.bench()), f64(bp.BacksteppingGains())
     meas, ref = bench_meas(omega_p=41.97, omega_f=154.52), Reference(T_ed=jnp.asarray(322.0))
     vals, out = _outputs_jit(P, K, meas, ref)
-    assert 0.0 < float(out["X_p"]) < 1.0 and 0.0 < float(out["X_f"]) < 1.0
+    assert 0.0 < float(out.X_p) < 1.0 and 0.0 < float(out.X_f) < 1.0
     for name in ("u_p", "u_f", "X_p", "X_f"):
         w = jnp.zeros(len(FLOAT_OUT)).at[FLOAT_OUT.index(name)].set(1.0)
         gK, gm, _ = _outputs_grad(P, K, meas, ref, w)
@@ -630,10 +629,10 @@ def test_jit_vmap_and_loop_agree(case_states):
     for s in range(m.T_e.shape[0]):
         _, one = _outputs_jit(P, K, *jax.tree_util.tree_map(lambda x: x[s], (m, rf)))
         for k in FLOAT_OUT:
-            np.testing.assert_allclose(one[k], law[k][s], rtol=1e-12, err_msg=k)
+            np.testing.assert_allclose(getattr(one, k), getattr(law, k)[s], rtol=1e-12, err_msg=k)
     eager = bp.backstepping_paper_law(*jax.tree_util.tree_map(lambda x: x[0], (m, rf)), P, K, SET)
     for k in FLOAT_OUT:
-        np.testing.assert_allclose(eager[k], law[k][0], rtol=1e-12, err_msg=k)
+        np.testing.assert_allclose(getattr(eager, k), getattr(law, k)[0], rtol=1e-12, err_msg=k)
 
 
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
@@ -643,16 +642,17 @@ def test_dtype_follows_inputs(dtype):
     meas = jax.tree_util.tree_map(lambda x: x.astype(dtype), bench_meas(omega_p=41.97))
     ref = Reference(T_ed=jnp.asarray(322.0, dtype))
     ctrl = bp.BacksteppingPaper()
-    cmd, state, info = jax.jit(ctrl.__call__)(0.0, meas, ref, jnp.zeros((), dtype), P, K)
+    cmd, state, info = jax.jit(ctrl.__call__, static_argnums=6)(0.0, meas, ref,
+                                                              jnp.zeros((), dtype), P, K, 5e-3)
     assert cmd.X_p.dtype == dtype and cmd.X_f.dtype == dtype
-    assert all(v.dtype == dtype for v in info.values())
+    assert all(v.dtype == dtype for v in jax.tree_util.tree_leaves(info))
     _, ref64 = _outputs_jit(
         f64(_params.bench()), f64(K), jax.tree_util.tree_map(lambda x: x.astype(jnp.float64), meas),
         Reference(T_ed=jnp.asarray(322.0)),
     )
     tol = 2e-3 if dtype == jnp.float32 else 1e-12
-    np.testing.assert_allclose(cmd.X_p, ref64["X_p"], rtol=tol, atol=tol)
-    np.testing.assert_allclose(cmd.X_f, ref64["X_f"], rtol=tol, atol=tol)
+    np.testing.assert_allclose(cmd.X_p, ref64.X_p, rtol=tol, atol=tol)
+    np.testing.assert_allclose(cmd.X_f, ref64.X_f, rtol=tol, atol=tol)
 
 
 def test_controller_interface():
@@ -662,17 +662,20 @@ def test_controller_interface():
     assert (g.K_e, g.K_r, g.K_p, g.K_f) == (1500.0, 1500.0, 2000.0, 2500.0)
     P = f64(_params.bench())
     state = jnp.asarray(3.0)
-    cmd, new_state, info = ctrl(0.0, bench_meas(omega_p=0.0), Reference(T_ed=321.0), state, P, g)
+    cmd, new_state, info = ctrl(0.0, bench_meas(omega_p=0.0), Reference(T_ed=321.0), state, P, g,
+                                5e-3)  # fmt: skip
     assert isinstance(cmd, Command) and new_state is state
     assert 0.0 <= float(cmd.X_p) <= 1.0 and 0.0 <= float(cmd.X_f) <= 1.0
+    signals = {"guard": info.guard, "limit": info.limit, **info.signals}
     for k in ("guard", "limit", "case", *bp.INFO_KEYS):
-        assert k in info and jnp.shape(info[k]) == ()
-        assert jnp.issubdtype(info[k].dtype, jnp.floating)
-    assert float(info["case"]) in (1.0, 2.0, 3.0, 4.0) and float(info["limit"]) >= 1.0
+        assert k in signals and jnp.shape(signals[k]) == ()
+        assert jnp.issubdtype(signals[k].dtype, jnp.floating)
+    assert float(info.signals["case"]) in (1.0, 2.0, 3.0, 4.0) and float(info.limit) >= 1.0
 
 
 # ---------------------------------------------------------------------------------------------
-# 4. Spot checks against the notes' numbers (bench set, 12 kW, notes §2.3 and §3.2).
+# 4. Spot checks against the documented numbers (bench set, 12 kW: docs/parameters.md §3.6,
+# docs/backstepping-paper.md §6.5).
 
 
 def reduced_f(motor):
@@ -698,7 +701,7 @@ def test_bench_steady_state_and_magnitudes():
         q_c = P.M1 * x[2] * (x[0] - x[1])
         # u = M X where the law is realized (checked below); u is smooth, X has kinks.
         return jnp.stack([(Q_in - q_c) / 1e4, (q_c - P.M2 * x[3] * (x[0] - T_inf)) / 1e4,
-                          (fp - out["u_p"]) / 1e2, (ff - out["u_f"]) / 1e2])  # fmt: skip
+                          (fp - out.u_p) / 1e2, (ff - out.u_f) / 1e2])  # fmt: skip
 
     x = jnp.array([323.3, 320.5, 42.0, 154.0])
     step = jax.jit(lambda x: x - jnp.linalg.solve(jax.jacfwd(rhs)(x), rhs(x)))
@@ -707,25 +710,25 @@ def test_bench_steady_state_and_magnitudes():
     assert np.max(np.abs(np.asarray(rhs(x)))) < 1e-9
     out = law_at(x)
     Te, Tr = float(x[0]), float(x[1])
-    assert int(out["case"]) == 4 and bool(out["realized"]) and int(out["n_guard"]) == 0
-    np.testing.assert_allclose(out["M_p"] * out["X_p"], fp, rtol=1e-9)  # so X realizes u
-    np.testing.assert_allclose(out["M_f"] * out["X_f"], ff, rtol=1e-9)
-    np.testing.assert_allclose(float(out["eta_e"]), -1.33, atol=0.01)
-    # The notes' 2.81 K and 42.0 rad/s are for ideal actuators (omega_p = omega_pd). On (14)
+    assert int(out.case) == 4 and bool(out.realized) and int(out.n_guard) == 0
+    np.testing.assert_allclose(out.M_p * out.X_p, fp, rtol=1e-9)  # so X realizes u
+    np.testing.assert_allclose(out.M_f * out.X_f, ff, rtol=1e-9)
+    np.testing.assert_allclose(float(out.eta_e), -1.33, atol=0.01)
+    # docs/parameters.md §3.6's 2.81 K and 42.0 rad/s are for ideal actuators (omega_p = omega_pd). On (14)
     # the pump settles where u_p = f_p, i.e. eta_p = (M1 Delta (eta_e + eta_r) - f_p)/K_p
     # (J_p terms aside) = +0.25 rad/s: 41.7 rad/s, and Delta 0.6 % larger.
-    eta_p = (P.M1 * (Te - Tr) * float(out["eta_e"] + out["eta_r"]) - fp) / K.K_p
-    np.testing.assert_allclose(float(out["eta_p"]), eta_p, rtol=1e-3)
-    np.testing.assert_allclose(float(out["eta_p"]), 0.246, atol=0.002)
+    eta_p = (P.M1 * (Te - Tr) * float(out.eta_e + out.eta_r) - fp) / K.K_p
+    np.testing.assert_allclose(float(out.eta_p), eta_p, rtol=1e-3)
+    np.testing.assert_allclose(float(out.eta_p), 0.246, atol=0.002)
     np.testing.assert_allclose(Te - Tr, 2.81, atol=0.02)
     np.testing.assert_allclose(float(x[2]), 41.7, atol=0.05)
     np.testing.assert_allclose(float(x[3]), 154.0, atol=1.0)
-    np.testing.assert_allclose(float(out["X_p"]), 0.113, atol=1e-3)
-    np.testing.assert_allclose(float(out["M_p"]), 1185.0, atol=1.0)
-    np.testing.assert_allclose(float(out["M_f"]), 156.0, atol=0.5)
-    np.testing.assert_allclose(float(out["X_f"]), 0.50, atol=0.015)  # notes: 0.49 at 448 kPa
+    np.testing.assert_allclose(float(out.X_p), 0.113, atol=1e-3)
+    np.testing.assert_allclose(float(out.M_p), 1185.0, atol=1.0)
+    np.testing.assert_allclose(float(out.M_f), 156.0, atol=0.5)
+    np.testing.assert_allclose(float(out.X_f), 0.50, atol=0.015)  # notes: 0.49 at 448 kPa
 
-    # Magnitudes (notes §3.2) at the notes' ideal-actuator steady state.
+    # Magnitudes (docs/backstepping-paper.md §6.5) at the ideal-actuator steady state.
     Te, Tr = 322.0 + 1.33, 322.0 + 1.33 - 2.81
     sig = bp.LawSignals(Te, Tr, T_inf, T_ed, Te - Tr, Te - T_inf)
     B = bp.b_terms(sig, P, K, SET.T_vro)

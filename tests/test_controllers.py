@@ -1,5 +1,5 @@
 """The comparison controllers on the physical plant, and the documented failure of the
-published pump law on it (paper-audit notes §0 finding 2)."""
+published pump law on it (docs/model.md §5.3)."""
 
 import dataclasses
 
@@ -31,7 +31,7 @@ def test_pwm_switches_fan_valve_at_1hz():
     # at most one rising edge per 1 s period
     rises = np.flatnonzero(np.diff(X) > 0.5)
     assert len(rises) <= 10
-    duty = np.asarray(tr.info["duty"])
+    duty = np.asarray(tr.info.signals["duty"])
     per_period = X.reshape(10, 200).mean(axis=1)
     np.testing.assert_allclose(per_period, duty.reshape(10, 200)[:, 0], atol=1.0 / 200 + 1e-12)
 
@@ -41,7 +41,7 @@ def test_published_pump_law_is_unstable_on_the_physical_pump(omega_p0, direction
     """On the hydraulic plant the spool opening speeds the pump up, while the published u_p
     (eq. 19, designed on eq. 14 where it slows it down) opens the valve when the pump is too
     fast: positive feedback. Depending on the start the pump stalls (valve shut, P_L decays) or
-    runs away at full opening past its 150 rad/s limit (paper-audit notes §0 finding 2)."""
+    runs away at full opening past its 150 rad/s limit (docs/model.md §5.3)."""
     s = jc.get_scenario("paper-test2")
     scen = dataclasses.replace(s, duration=20.0,
                                init=dataclasses.replace(s.init, omega_p=omega_p0))
@@ -83,7 +83,7 @@ def test_corrected_backstepping_holds_speeds_and_temperature(plant):
     assert float(m["eta_ess_K"]) < 1.6
     assert 100.0 < float(m["p_sys_W"]) < 250.0
     half = len(tr.t) // 2
-    wp, wpd = np.asarray(tr.state.omega_p)[half:], np.asarray(tr.info["omega_pd"])[half:]
+    wp, wpd = np.asarray(tr.state.omega_p)[half:], np.asarray(tr.info.signals["omega_pd"])[half:]
     assert np.mean(np.abs(wp - wpd)) < 1.0
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import jaxcool as jc
-from jaxcool.plants import steady_pressure
+from jaxcool import steady_pressure
 
 from .helpers import run
 
@@ -93,7 +93,7 @@ def _check_substeps(plant, scenario):
     base = jc.SimConfig().n_substeps(jc.get_plant(plant))
     a = run(plant, scenario)
     b = run(plant, scenario, substeps=4 * base)
-    assert int(a.first_nonfinite) == -1
+    assert int(a.first_bad) == -1 and bool(a.sound)
     assert np.max(np.abs(np.asarray(a.T_e - b.T_e))) < 1e-4
     for name in ("P_Lp", "P_Lf"):
         pa, pb = np.asarray(getattr(a.state, name)), np.asarray(getattr(b.state, name))

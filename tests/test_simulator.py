@@ -22,7 +22,7 @@ def test_matches_scipy_radau_open_loop():
     dt| ~ 2, RK4's worst accuracy; 4e-6 relative seen); afterwards the error is ~1e-11."""
     from scipy.integrate import solve_ivp
 
-    from jaxcool.plants._base import Disturbance
+    from jaxcool import Disturbance
 
     p = jc.bench()
     scen = dataclasses.replace(jc.get_scenario("paper-fig3"), duration=4.0)
@@ -130,8 +130,9 @@ def test_status_reports_nonfinite_and_freezes():
     tr = run("paper", jc.get_scenario("paper-test2"), duration=5.0, params=p,
              gains=ConstantGains(0.0, 1.0))
     st = jc.status(tr)
-    assert not bool(st["finite"])
-    assert int(st["first_nonfinite_sample"]) >= 0
+    assert not bool(st["sound"]) and int(st["outcome"]) in (jc.Outcome.NONFINITE,
+                                                             jc.Outcome.OUT_OF_BOUNDS)
+    assert int(st["first_bad_sample"]) >= 0
     leaves = jax.tree_util.tree_leaves(tr.final_state)
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in leaves)
 

@@ -6,6 +6,7 @@ RK4 integrator and their own zero-order hold, so that they test the law, not the
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
@@ -16,6 +17,7 @@ import pytest
 from jaxcool._params import bench, replace
 from jaxcool.controllers._speed_loops import (
     ROBUST_RATES,
+    LoopIntegrators,
     SpeedLoopGains,
     SpeedLoopSettings,
     hydraulic_capacitance,
@@ -80,11 +82,12 @@ def backstepping(k, x, target, noise, xi, m_ctrl, gains):
     omega = x[0] + noise
     c, c_dot, q_off = integral_action(xi[0], xi[1], target - omega, K_I, K_IP)
     out = motor_speed_law(target, 0.0, omega, x[1], m_ctrl, K_w, K_P, c, S, c_dot, q_off)
-    return out["X"], jnp.stack(integral_update(xi[0], xi[1], out, TS)), out["limit"]
+    new = integral_update(LoopIntegrators(xi[0], xi[1]), out, TS)
+    return out.X, jnp.stack([new.xi_w, new.xi_P]), out.limit
 
 
 def paper_law(k, x, target, noise, xi, m_ctrl, gains):
-    """The published pump law with the thermal terms at zero (notes §0 finding 2):
+    """The published pump law with the thermal terms at zero (docs/model.md §5.3):
     u_p = -K_p eta_p (B20 = -K_p), X = max(u_p, 0) / M_p, M_p = (B_m/D_m) C_d w sqrt(dP/rho)."""
     K_p = gains[0]
     m = m_ctrl
@@ -138,15 +141,15 @@ def _field(z, m, gains, a, g, feedforward, corrupt):
         out = motor_speed_law(w_t, v, omega, P_L, m, K_w, K_P, c + c_ext, S, c_dot + g, q_off)
     else:  # both are left to the law as disturbances
         out = motor_speed_law(w_t, 0.0, omega, P_L, m, K_w, K_P, c + c_ext, S, c_dot, q_off)
-    X = out["X_unclipped"]
+    X = out.X_unclipped
     q_full = m.C_d * m.w * m.x_m * jnp.sqrt((m.P_S - P_L) / m.rho)
     if corrupt == "cross":  # flip the sign of the (D_m / mu) eta_w cross-term cancellation
-        X = X - 2.0 * (m.D_m / S.mu) * out["eta_w"] / q_full
+        X = X - 2.0 * (m.D_m / S.mu) * out.eta_w / q_full
     elif corrupt == "pld_dot":  # flip the sign of the K_w term of the model-based dP_Ld/dt
         C_h = hydraulic_capacitance(m)
-        X = X + 2.0 * C_h * K_w * out["omega_dot"] / m.D_m / q_full
+        X = X + 2.0 * C_h * K_w * out.omega_dot / m.D_m / q_full
     domega, dP = plant_rhs(omega, P_L, X, m)
-    dz = jnp.stack([domega, dP, v, a, g, out["eta_w"], out["eta_P"]])
+    dz = jnp.stack([domega, dP, v, a, g, out.eta_w, out.eta_P])
     return dz, out
 
 
@@ -155,8 +158,8 @@ def _V(z, m, gains, feedforward):
     _, out = _field(z, m, gains, 0.0, 0.0, feedforward, None)
     C_h = hydraulic_capacitance(m)
     return (
-        0.5 * m.J * out["eta_w"] ** 2
-        + 0.5 * S.mu * C_h * out["eta_P"] ** 2
+        0.5 * m.J * out.eta_w ** 2
+        + 0.5 * S.mu * C_h * out.eta_P ** 2
         + 0.5 * K_I * z[5] ** 2
         + 0.5 * S.mu * K_IP * z[6] ** 2
     )
@@ -191,7 +194,7 @@ def _identity_residual(name, feedforward, corrupt=None, n=400, seed=1):
     def one(z, a, g):
         dz, out = _field(z, m, gains, a, g, feedforward, corrupt)
         Vdot = jnp.dot(jax.grad(_V)(z, m, gains, feedforward), dz)
-        ew, eP, v, c_ext = out["eta_w"], out["eta_P"], z[3], z[4]
+        ew, eP, v, c_ext = out.eta_w, out.eta_P, z[3], z[4]
         terms = [-K_w * ew**2, -S.mu * K_P * eP**2, -c_ext * ew]
         if feedforward:  # left over: only the target's second derivative
             terms.append(S.mu * C_h * eP * m.J * a / m.D_m)
@@ -199,7 +202,7 @@ def _identity_residual(name, feedforward, corrupt=None, n=400, seed=1):
             terms += [m.J * v * ew, S.mu * C_h * eP * (K_w * v + g) / m.D_m]
         expected = sum(terms)
         scale = sum(jnp.abs(t) for t in terms)
-        ok = (out["X_unclipped"] > 0.0) & (out["X_unclipped"] < 1.0) & (out["guard"] == 0)
+        ok = (out.X_unclipped > 0.0) & (out.X_unclipped < 1.0) & (out.guard == 0)
         return (Vdot - expected) / scale, ok
 
     rel, ok = jax.vmap(one)(Z, A, Gd)
@@ -353,13 +356,13 @@ def test_guards_keep_values_and_gradients_finite(P_L):
     def law(args):
         omega, P, K_w, K_P = args
         out = motor_speed_law(45.0, 0.0, omega, P, m, K_w, K_P, 0.0, S)
-        return out["X_unclipped"], out
+        return out.X_unclipped, out
 
     args = (jnp.asarray(40.0), jnp.asarray(P_L), jnp.asarray(gains[0]), jnp.asarray(gains[1]))
     X, out = law(args)
-    for k, v in out.items():
+    for k, v in dataclasses.asdict(out).items():
         assert np.all(np.isfinite(np.asarray(v))), k
-    assert float(out["guard"]) == 1.0
+    assert float(out.guard) == 1.0
     grads = jax.grad(lambda a: law(a)[0])(args)
     assert all(np.isfinite(float(g)) for g in grads)
     # the plant side of the tests is guarded too
@@ -372,7 +375,7 @@ def test_dtype_follows_inputs_and_vmap_matches_loop():
     f32 = jnp.float32
     out = motor_speed_law(f32(155.0), f32(0.0), f32(150.0), f32(4.5e5), m, gains[0], gains[1],
                           f32(0.0), S)  # fmt: skip
-    assert all(v.dtype == f32 for v in out.values())
+    assert all(v.dtype == f32 for v in jax.tree_util.tree_leaves(out))
     omega = jnp.linspace(100.0, 160.0, 5)
     P_L = steady_P(omega, m)
     batched = jax.vmap(lambda w, p: motor_speed_law(155.0, 0.0, w, p, m, *gains[:2], 0.0, S))(
@@ -380,7 +383,7 @@ def test_dtype_follows_inputs_and_vmap_matches_loop():
     )
     for i in range(5):
         one = motor_speed_law(155.0, 0.0, omega[i], P_L[i], m, *gains[:2], 0.0, S)
-        np.testing.assert_allclose(batched["X"][i], one["X"], rtol=1e-12)
+        np.testing.assert_allclose(batched.X[i], one.X, rtol=1e-12)
 
 
 def test_settings_and_gains_validation():

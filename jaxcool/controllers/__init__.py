@@ -5,10 +5,7 @@ from ._backstepping import CorrectedGains as CorrectedGains
 from ._backstepping_paper import BacksteppingGains as BacksteppingGains
 from ._backstepping_paper import BacksteppingPaper as BacksteppingPaper
 from ._backstepping_paper import backstepping_paper_law as backstepping_paper_law
-from ._base import Command as Command
 from ._base import Controller as Controller
-from ._base import Measurement as Measurement
-from ._base import Reference as Reference
 from ._constant import ConstantCommand as ConstantCommand
 from ._constant import ConstantGains as ConstantGains
 from ._constant import OpenLoop as OpenLoop

@@ -20,8 +20,8 @@ differentiated. Speed-loop integral action (design doc §3.5) is on by default w
 20 % valve-gain error leaves the pump 15 rad/s off its target.
 
 Default thermal gains K_e = K_r = 6000 W/K, 4x the printed 1500: with the bench set the printed
-gains leave eta_e = -1.33 K at the 12 kW equilibrium, 6000 W/K leaves -0.09 K (paper-audit
-notes §2.3), and the thermal loop stays far slower than the speed loops (C_e/K_e = 5.5 s).
+gains leave eta_e = -1.33 K at the 12 kW equilibrium, 6000 W/K leaves -0.09 K (docs/parameters.md
+§3.6), and the thermal loop stays far slower than the speed loops (C_e/K_e = 5.5 s).
 """
 
 from __future__ import annotations
@@ -33,10 +33,12 @@ import jax.numpy as jnp
 
 from .._params import bench
 from .._pytree import pytree_dataclass
+from .._signals import Command, ControllerInfo
 from ._backstepping_paper import BacksteppingGains, BacksteppingPaper, backstepping_paper_law
-from ._base import Command, Controller
+from ._base import Controller
 from ._speed_loops import (
     ROBUST_RATES,
+    LoopIntegrators,
     SpeedLoopGains,
     SpeedLoopSettings,
     integral_action,
@@ -60,15 +62,21 @@ class CorrectedGains:
     K_IPp: Any  # pump pressure integral [m^3/(s^2*Pa)]
     K_IPf: Any  # fan pressure integral [m^3/(s^2*Pa)]
 
+    def pump_loop(self) -> tuple[Any, Any, Any, Any]:
+        """The pump loop's (K_w, K_P, K_I, K_IP)."""
+        return self.K_p, self.K_Pp, self.K_Ip, self.K_IPp
+
+    def fan_loop(self) -> tuple[Any, Any, Any, Any]:
+        """The fan loop's (K_w, K_P, K_I, K_IP)."""
+        return self.K_f, self.K_Pf, self.K_If, self.K_IPf
+
 
 @pytree_dataclass
 class CorrectedState:
-    """Speed-loop integrator states: int eta_w dt [rad], int eta_P dt [Pa*s]."""
+    """The speed loops' integrator states."""
 
-    xi_wp: Any
-    xi_Pp: Any
-    xi_wf: Any
-    xi_Pf: Any
+    pump: LoopIntegrators
+    fan: LoopIntegrators
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,7 +90,6 @@ class Backstepping(Controller):
     theta: float = 2.0e4  # weight of the speed loops in V [K] (design doc §4.2)
     mu: float = 2.0  # weight of the hydraulic-energy term of V_m [-]
     dP_min: float = 1.0e5  # floor of P_S - P_L under the valve root [Pa]
-    control_dt: float = 5.0e-3  # sample period the integrators assume [s]
     integral: bool = True  # speed-loop integral action (ROBUST_RATES)
 
     def default_gains(self) -> CorrectedGains:
@@ -93,9 +100,9 @@ class Backstepping(Controller):
 
     def init_state(self, params: Any, gains: Any, dtype: Any) -> CorrectedState:
         z = jnp.zeros((), dtype)
-        return CorrectedState(z, z, z, z)
+        return CorrectedState(pump=LoopIntegrators(z, z), fan=LoopIntegrators(z, z))
 
-    def __call__(self, t, meas, ref, state, params, gains):
+    def __call__(self, t, meas, ref, state, params, gains, dt):
         th = backstepping_paper_law(
             meas, ref, params,
             BacksteppingGains(K_e=gains.K_e, K_r=gains.K_r, K_p=gains.K_p, K_f=gains.K_f),
@@ -104,34 +111,33 @@ class Backstepping(Controller):
         M = params.M1 * params.omega_po
         M1D = params.M1 * jnp.maximum(meas.T_e - meas.T_r, self.delta1)
         M2Di = params.M2 * jnp.maximum(meas.T_e - meas.T_inf, self.delta2)
-        hot = th["u_e"] > 0
+        hot = th.u_e > 0
         r_coef = jnp.where(hot, 1.0 - gains.K_e * params.C_r / (M * params.C_e), 1.0)
-        gamma_p = -M1D * (th["eta_e"] + r_coef * th["eta_r"])
-        gamma_f = M2Di * th["eta_r"]
+        gamma_p = -M1D * (th.eta_e + r_coef * th.eta_r)
+        gamma_f = M2Di * th.eta_r
         settings = SpeedLoopSettings(mu=self.mu, dP_min=self.dP_min)
-        outs, new = {}, {}
-        for tag, motor, target, omega, P_L, gamma in (
-            ("p", params.pump, th["omega_pd"], meas.omega_p, meas.P_Lp, gamma_p),
-            ("f", params.fan, th["omega_fd"], meas.omega_f, meas.P_Lf, gamma_f),
-        ):
-            xi_w, xi_P = getattr(state, f"xi_w{tag}"), getattr(state, f"xi_P{tag}")
-            c_I, c_I_dot, Q_I = integral_action(xi_w, xi_P, target - omega,
-                                                getattr(gains, f"K_I{tag}"),
-                                                getattr(gains, f"K_IP{tag}"))  # fmt: skip
-            out = motor_speed_law(target, 0.0, omega, P_L, motor, getattr(gains, f"K_{tag}"),
-                                  getattr(gains, f"K_P{tag}"), gamma / self.theta + c_I,
-                                  settings, coupling_dot=c_I_dot, flow_offset=Q_I)  # fmt: skip
-            new[f"xi_w{tag}"], new[f"xi_P{tag}"] = integral_update(xi_w, xi_P, out,
-                                                                   self.control_dt)
-            outs[tag] = out
-        dt = outs["p"]["X"].dtype
-        guard = (th["guard_delta"].astype(dt) + th["guard_delta_inf"].astype(dt)
-                 + outs["p"]["guard"] + outs["f"]["guard"])  # fmt: skip
-        limit = (th["limit_fan_off"].astype(dt) + th["limit_omega_pd"].astype(dt)
-                 + th["limit_omega_fd"].astype(dt) + outs["p"]["limit"] + outs["f"]["limit"])
-        info = {
-            "guard": guard, "limit": limit, "case": th["case"].astype(dt),
-            "omega_pd": th["omega_pd"], "omega_fd": th["omega_fd"], "T_vr": th["T_vr"],
-            "u_e": th["u_e"], "F": th["F"], "P_Ldp": outs["p"]["P_Ld"], "P_Ldf": outs["f"]["P_Ld"],
+
+        def loop(motor, target, omega, P_L, gamma, xi, loop_gains):
+            K_w, K_P, K_I, K_IP = loop_gains
+            c_I, c_I_dot, Q_I = integral_action(xi.xi_w, xi.xi_P, target - omega, K_I, K_IP)
+            out = motor_speed_law(target, 0.0, omega, P_L, motor, K_w, K_P,
+                                  gamma / self.theta + c_I, settings, coupling_dot=c_I_dot,
+                                  flow_offset=Q_I)  # fmt: skip
+            return out, integral_update(xi, out, dt)
+
+        pump, xi_p = loop(params.pump, th.omega_pd, meas.omega_p, meas.P_Lp, gamma_p, state.pump,
+                          gains.pump_loop())  # fmt: skip
+        fan, xi_f = loop(params.fan, th.omega_fd, meas.omega_f, meas.P_Lf, gamma_f, state.fan,
+                         gains.fan_loop())  # fmt: skip
+        dtype = pump.X.dtype
+        g, lim = th.guards, th.limits
+        guard = (g["guard_delta"].astype(dtype) + g["guard_delta_inf"].astype(dtype)
+                 + pump.guard + fan.guard)  # fmt: skip
+        limit = (lim["limit_fan_off"].astype(dtype) + lim["limit_omega_pd"].astype(dtype)
+                 + lim["limit_omega_fd"].astype(dtype) + pump.limit + fan.limit)
+        signals = {
+            "case": th.case.astype(dtype), "omega_pd": th.omega_pd, "omega_fd": th.omega_fd,
+            "T_vr": th.T_vr, "u_e": th.u_e, "F": th.F, "P_Ldp": pump.P_Ld, "P_Ldf": fan.P_Ld,
         }  # fmt: skip
-        return Command(X_p=outs["p"]["X"], X_f=outs["f"]["X"]), CorrectedState(**new), info
+        return (Command(X_p=pump.X, X_f=fan.X), CorrectedState(pump=xi_p, fan=xi_f),
+                ControllerInfo(guard=guard, limit=limit, signals=signals))  # fmt: skip

@@ -2,11 +2,11 @@
 
 Salah, Frick, Wagner, Dawson (2009): Table 1 with the gains B1..B49 of Appendix A and the
 commutation (18)-(19). B9-B11 are missing from the printed text and B12 is garbled; they are
-reconstructed from the Lyapunov design (paper-audit notes §3.2): B9-B11 = B18-B20, B12 = B21
+reconstructed from the Lyapunov design (docs/backstepping-paper.md §6.3): B9-B11 = B18-B20, B12 = B21
 with K_e^2. ``tests/test_backstepping_paper.py`` re-derives V-dot by automatic differentiation
 and checks that every B cancels what it must; ``docs/backstepping-paper.md`` lists the evidence.
 
-Evaluation order at one sample (notes §1.7); nothing is differentiated in time:
+Evaluation order at one sample (docs/backstepping-paper.md §5); nothing is differentiated in time:
 
 1. u_e = K_e eta_e; T_vr = T_vro + max(u_e, 0)/M, omega_pd = omega_po + max(-u_e, 0)/(M1 Delta).
 2. eta_r = T_r - T_vr; u_r from Table 1 (it depends on sgn(u_e) only).
@@ -14,7 +14,7 @@ Evaluation order at one sample (notes §1.7); nothing is differentiated in time:
 4. The case I-IV from the signs of u_e and F; u_p, u_f from Table 1.
 5. X_p = max(u_p, 0)/M_p, X_f = max(u_f, 0)/M_f, clipped at 1.
 
-Guards (notes §4): Delta = T_e - T_r >= delta1, Delta_inf = T_e - T_inf >= delta2,
+Guards (docs/backstepping-paper.md §7): Delta = T_e - T_r >= delta1, Delta_inf = T_e - T_inf >= delta2,
 P_S - P_L >= dP_min under the root of M_p, M_f; every denominator is bounded away from zero, so
 all four cases can be evaluated and selected with ``jnp.where`` without NaN in values or
 gradients. Units: SI (K, W, W/K, rad/s, Pa, N).
@@ -29,7 +29,8 @@ import jax.numpy as jnp
 
 from .._actuator import clip_fan_target, clip_opening, clip_pump_target
 from .._pytree import pytree_dataclass
-from ._base import Command, Controller, Measurement, Reference
+from .._signals import Command, ControllerInfo, Measurement, Reference
+from ._base import Controller
 
 
 @pytree_dataclass
@@ -211,24 +212,71 @@ def valve_gain(motor: Any, P_L: Any, dP_min: Any) -> tuple[Any, Any]:
     return motor.B_m / motor.D_m * motor.C_d * motor.w * root, dP < dP_min
 
 
+@pytree_dataclass
+class PaperLawOutput:
+    """One evaluation of the published law (SI; arrays of one shape).
+
+    Auxiliary laws ``u_e``, ``u_r`` [W], ``u_p``, ``u_f`` [N], ``F`` [W]; targets ``omega_pd``,
+    ``omega_fd`` [rad/s] (clipped) and ``T_vr`` [K]; openings ``X_p``, ``X_f`` in [0, 1] and
+    ``X_p_raw``, ``X_f_raw`` before the upper clip; valve gains ``M_p``, ``M_f`` [N]; errors
+    ``eta_e``, ``eta_r`` [K], ``eta_p``, ``eta_f`` [rad/s]; ``case`` (int32, 1..4). ``guards``
+    maps each guard (``guard_delta``, ``guard_delta_inf``, ``guard_Mp``, ``guard_Mf``) to whether
+    it acted; ``limits`` each way the law was not realized (``limit_Xp``, ``limit_Xf``: X
+    clipped at 1; ``limit_up``, ``limit_uf``: u < 0; ``limit_fan_off``: F <= 0;
+    ``limit_omega_pd``, ``limit_omega_fd``: a speed target clipped).
+    """
+
+    u_e: Any
+    u_r: Any
+    u_p: Any
+    u_f: Any
+    F: Any
+    omega_pd: Any
+    omega_fd: Any
+    T_vr: Any
+    X_p: Any
+    X_f: Any
+    X_p_raw: Any
+    X_f_raw: Any
+    M_p: Any
+    M_f: Any
+    case: Any
+    eta_e: Any
+    eta_r: Any
+    eta_p: Any
+    eta_f: Any
+    guards: dict
+    limits: dict
+
+    @property
+    def n_guard(self) -> Any:
+        """How many guards acted (int32)."""
+        return sum(jnp.asarray(v, jnp.int32) for v in self.guards.values())
+
+    @property
+    def n_limit(self) -> Any:
+        """How many limits acted (int32)."""
+        return sum(jnp.asarray(v, jnp.int32) for v in self.limits.values())
+
+    @property
+    def realized(self) -> Any:
+        """No limit acted: the plant receives the law as designed."""
+        return self.n_limit == 0
+
+
 def backstepping_paper_law(
     meas: Measurement,
     ref: Reference,
     params: Any,
     gains: BacksteppingGains,
     settings: BacksteppingPaper,
-) -> dict[str, Any]:
+) -> PaperLawOutput:
     """One evaluation of the published law for one measurement (pure; jit/vmap/grad-safe).
 
     **Arguments:** ``meas`` (SI), ``ref`` (T_ed [K]), ``params`` (``PlantParams``), ``gains``,
     ``settings`` (a ``BacksteppingPaper``: T_vro and the guard thresholds).
 
-    **Returns** a dict of arrays: the auxiliary laws u_e, u_r [W], u_p, u_f [N], F [W]; the
-    targets omega_pd, omega_fd [rad/s] (clipped) and T_vr [K]; the openings X_p, X_f in [0, 1]
-    (and X_p_raw, X_f_raw before the upper clip); M_p, M_f [N]; the errors eta_e, eta_r [K],
-    eta_p, eta_f [rad/s]; ``case`` (int32, 1..4); boolean flags ``guard_*`` (a guard acted) and
-    ``limit_*`` (the law was not realized: X clipped at 1, u < 0, fan off with F <= 0, a speed
-    target clipped); ``n_guard``, ``n_limit`` (counts) and ``realized`` (no limit acted).
+    **Returns** a ``PaperLawOutput``.
 
     Example::
 
@@ -293,28 +341,27 @@ def backstepping_paper_law(
         "limit_Xf": X_f_raw > 1.0,
         "limit_up": u_p < 0.0,
         "limit_uf": u_f < 0.0,
-        "limit_fan_off": F <= 0.0,  # omega_fd = 0 realizes u_r + F, not u_r (notes §1.6)
+        "limit_fan_off": F <= 0.0,  # omega_fd = 0 realizes u_r + F, not u_r (docs/backstepping-paper.md §3.2)
         "limit_omega_pd": clip_pd,
         "limit_omega_fd": clip_fd,
     }
-    n_guard = sum(jnp.asarray(v, jnp.int32) for v in guards.values())
-    n_limit = sum(jnp.asarray(v, jnp.int32) for v in limits.values())
-    out = {
-        "u_e": u_e, "u_r": u_r, "u_p": u_p, "u_f": u_f, "F": F,
-        "omega_pd": omega_pd, "omega_fd": omega_fd, "T_vr": T_vr,
-        "X_p": X_p, "X_f": X_f, "X_p_raw": X_p_raw, "X_f_raw": X_f_raw, "M_p": M_p, "M_f": M_f,
-        "case": case, "eta_e": eta_e, "eta_r": eta_r, "eta_p": eta_p, "eta_f": eta_f,
-        **guards, **limits, "n_guard": n_guard, "n_limit": n_limit, "realized": n_limit == 0,
-    }  # fmt: skip
-    return {k: jnp.asarray(v) for k, v in out.items()}
+    a = jnp.asarray
+    return PaperLawOutput(
+        u_e=a(u_e), u_r=a(u_r), u_p=a(u_p), u_f=a(u_f), F=a(F), omega_pd=a(omega_pd),
+        omega_fd=a(omega_fd), T_vr=a(T_vr), X_p=a(X_p), X_f=a(X_f), X_p_raw=a(X_p_raw),
+        X_f_raw=a(X_f_raw), M_p=a(M_p), M_f=a(M_f), case=a(case), eta_e=a(eta_e),
+        eta_r=a(eta_r), eta_p=a(eta_p), eta_f=a(eta_f),
+        guards={k: a(v) for k, v in guards.items()}, limits={k: a(v) for k, v in limits.items()},
+    )  # fmt: skip
 
 
+#: The law's signals a ``BacksteppingPaper`` run saves with its trajectory.
 INFO_KEYS: tuple[str, ...] = ("u_e", "u_r", "u_p", "u_f", "F", "omega_pd", "omega_fd", "T_vr")
 
 
 @dataclasses.dataclass(frozen=True)
 class BacksteppingPaper(Controller):
-    """Table 1 of the paper with the guards of the paper-audit notes §4 (stateless).
+    """Table 1 of the paper with the guards of docs/backstepping-paper.md §7 (stateless).
 
     Settings (static): ``T_vro`` [K], the radiator set-point offset of Table 2; ``delta1`` [K],
     the floor of T_e - T_r (~8 sigma of its sensor noise); ``delta2`` [K], the floor of
@@ -333,12 +380,13 @@ class BacksteppingPaper(Controller):
         return BacksteppingGains()
 
     def __call__(
-        self, t: Any, meas: Measurement, ref: Reference, state: Any, params: Any, gains: Any
-    ) -> tuple[Command, Any, dict[str, Any]]:
+        self, t: Any, meas: Measurement, ref: Reference, state: Any, params: Any, gains: Any,
+        dt: float,
+    ) -> tuple[Command, Any, ControllerInfo]:
         out = backstepping_paper_law(meas, ref, params, gains, self)
-        dt = out["X_p"].dtype
-        info = {k: out[k] for k in INFO_KEYS}
-        info["guard"] = out["n_guard"].astype(dt)
-        info["limit"] = out["n_limit"].astype(dt)
-        info["case"] = out["case"].astype(dt)
-        return Command(X_p=out["X_p"], X_f=out["X_f"]), state, info
+        dtype = out.X_p.dtype
+        signals = {k: getattr(out, k) for k in INFO_KEYS}
+        signals["case"] = out.case.astype(dtype)
+        info = ControllerInfo(guard=out.n_guard.astype(dtype), limit=out.n_limit.astype(dtype),
+                              signals=signals)  # fmt: skip
+        return Command(X_p=out.X_p, X_f=out.X_f), state, info

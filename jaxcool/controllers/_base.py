@@ -4,13 +4,14 @@ A controller is a frozen (hashable, static) dataclass holding its design setting
 separate pytree (dynamic: tuned, vmapped, differentiated). Once per control sample the simulator
 calls
 
-    command, state, info = controller(t, meas, ref, state, params, gains)
+    command, state, info = controller(t, meas, ref, state, params, gains, dt)
 
-with the (noisy) measurement. The command is the pair of requested valve openings; the actuator
-model clips them to [0, 1] and the plant holds them for the whole sample (zero-order hold).
-``info`` is a dict of scalars: ``guard`` (number of singularity guards that acted this sample) and
-``limit`` (number of actuator-range limits or unrealized laws) are counted per trajectory by the
-simulator; any other entries are saved with the trajectory for inspection.
+with the (noisy) measurement and the sample period ``dt`` [s] (a static float: the simulator's
+``SimConfig.control_dt``, the one source of the period; a controller never stores its own). The
+command is the pair of requested valve openings; the actuator model clips them to [0, 1] and
+the plant holds them for the whole sample (zero-order hold). ``info`` is a ``ControllerInfo``:
+``guard`` and ``limit`` are counted per trajectory by the simulator, its ``signals`` are saved
+with the trajectory for inspection.
 """
 
 from __future__ import annotations
@@ -20,41 +21,16 @@ from typing import Any, ClassVar
 
 import jax.numpy as jnp
 
-from .._pytree import pytree_dataclass
-
-
-@pytree_dataclass
-class Measurement:
-    """What the sensors report at a control sample (SI; noise already added)."""
-
-    T_e: Any  # engine outlet (radiator inlet) coolant temperature [K]
-    T_r: Any  # radiator outlet coolant temperature [K]
-    T_inf: Any  # ambient air temperature [K]
-    omega_p: Any  # pump speed [rad/s]
-    omega_f: Any  # fan speed [rad/s]
-    P_Lp: Any  # pump motor load pressure [Pa]
-    P_Lf: Any  # fan motor load pressure [Pa]
-
-
-@pytree_dataclass
-class Reference:
-    """The set-point at a control sample."""
-
-    T_ed: Any  # desired engine temperature [K]
-
-
-@pytree_dataclass
-class Command:
-    """Requested valve openings X = x / x_m (dimensionless; the actuator clips to [0, 1])."""
-
-    X_p: Any
-    X_f: Any
+from .._signals import Command, ControllerInfo, Measurement, Reference
 
 
 class Controller(abc.ABC):
     """Base class. Subclasses are ``@dataclasses.dataclass(frozen=True)`` with static settings."""
 
     name: ClassVar[str]
+    #: True for laws built for the valve-controlled motors only (refused on the ``paper``
+    #: plant, whose fictitious spool input acts with the opposite sign: docs/model.md).
+    physical_plants_only: ClassVar[bool] = False
 
     @abc.abstractmethod
     def default_gains(self) -> Any:
@@ -67,6 +43,7 @@ class Controller(abc.ABC):
 
     @abc.abstractmethod
     def __call__(
-        self, t: Any, meas: Measurement, ref: Reference, state: Any, params: Any, gains: Any
-    ) -> tuple[Command, Any, dict[str, Any]]:
-        """One control sample: returns (command, new state, info)."""
+        self, t: Any, meas: Measurement, ref: Reference, state: Any, params: Any, gains: Any,
+        dt: float,
+    ) -> tuple[Command, Any, ControllerInfo]:
+        """One control sample of period ``dt`` [s]: returns (command, new state, info)."""

@@ -10,14 +10,15 @@ import numpy as np
 
 from .._pytree import pytree_dataclass
 from .._scenario import Profile
-from ._base import Command, Controller
+from .._signals import Command, ControllerInfo
+from ._base import Controller
 
 
 @pytree_dataclass
 class ConstantGains:
     """The held valve openings (dimensionless, the actuator clips to [0, 1])."""
 
-    X_p: Any = 0.113  # the bench pump's steady opening at 12 kW (paper-audit notes §2.3)
+    X_p: Any = 0.113  # the bench pump's steady opening at 12 kW (docs/parameters.md §3.6)
     X_f: Any = 0.49  # the bench fan's steady opening at 12 kW
 
 
@@ -30,9 +31,9 @@ class ConstantCommand(Controller):
     def default_gains(self) -> ConstantGains:
         return ConstantGains()
 
-    def __call__(self, t, meas, ref, state, params, gains):
+    def __call__(self, t, meas, ref, state, params, gains, dt):
         z = jnp.zeros_like(meas.T_e)
-        return Command(X_p=gains.X_p + z, X_f=gains.X_f + z), state, {"guard": z, "limit": z}
+        return Command(X_p=gains.X_p + z, X_f=gains.X_f + z), state, ControllerInfo.quiet(z)
 
 
 @pytree_dataclass
@@ -56,6 +57,6 @@ class OpenLoop(Controller):
             X_f=Profile(t, np.array([0.45, 0.55, 0.50, 0.40]), 0.05, 90.0),
         )
 
-    def __call__(self, t, meas, ref, state, params, gains):
+    def __call__(self, t, meas, ref, state, params, gains, dt):
         z = jnp.zeros_like(meas.T_e)
-        return Command(X_p=gains.X_p(t) + z, X_f=gains.X_f(t) + z), state, {"guard": z, "limit": z}
+        return Command(X_p=gains.X_p(t) + z, X_f=gains.X_f(t) + z), state, ControllerInfo.quiet(z)

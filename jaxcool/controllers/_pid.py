@@ -1,35 +1,11 @@
 """The comparison controllers of Table 3: PID (case 2) and PWM (case 3).
 
-The paper gives only the gains. The reading chosen here, as an engineer of that bench would set
-it up (paper-audit notes §1.8):
-
-- Both hold the pump at a fixed speed, 62.8 rad/s (600 rpm, stated for case 3; taken for case 2
-  too), with a speed loop of their own: the steady-state valve opening of the motor model at
-  that speed (feedforward) plus a PI on the speed error (k_p = 1e-3 per rad/s, k_i = 1e-2 per
-  rad; the loop gain from X to speed is ~370 rad/s, so this is a ~0.4 s loop, slow against the
-  5 ms sample and the 362 rad/s hydraulic mode).
-- The temperature loop acts on the fan valve. Error e = T_e - T_ed [K] (positive when hot, so
-  the fan opens); X_f = X_f0 + K_P e + K_I int(e) + K_D de/dt with X_f0 = 0.5 (mid-range bias,
-  so the loop starts near the 12 kW operating point), the derivative of the *measurement* (no
-  kick on set-point changes) through a first-order filter of tau_d = 2 s (the sensor noise is
-  0.045 K per 5 ms sample: unfiltered, K_D de/dt would swing the valve by +-4), and a
-  conditional-integration anti-windup (the integral stops while the output is saturated in the
-  direction the error pushes it).
-- PWM: the same PID structure with case 3's gains gives a duty cycle in [0, 1]; the fan's on/off
-  poppet valve is fully open for duty x 1 s at the start of each 1 s period and closed for the
-  rest; the duty is latched at the start of each period.
-
-These controllers are built for the physical plants (hydraulic, hydraulic+valves). On the
-`paper` plant the spool input acts on the speed with the opposite sign (the fictitious input of
-eq. 14), so their pump and fan loops run away there; `jaxcool simulate` refuses the pairing.
-
-Gradients: the PID is piecewise smooth (clips, anti-windup switch) and differentiable almost
-everywhere. PWM's switching instant depends on the duty, but the opening is a step function of
-time, so its derivative w.r.t. the gains is zero almost everywhere: reverse or forward mode
-returns (near) zero gradients for its temperature-loop gains, and finite differences see a
-staircase at the 5 ms sample resolution. Tuning PWM needs a smoothed switch (e.g. a sigmoid of
-(duty - phase) with a temperature that is annealed to 0), its average model (X_f = duty), or a
-derivative-free optimiser.
+The paper gives only their gains; the engineering reading chosen here (docs/controllers.md §2,
+§3): a PID on e = T_e - T_ed drives the fan valve (bias 0.5, derivative of the measurement
+through a 2 s filter, conditional-integration anti-windup); PWM latches the same PID's output
+as the duty of a 1 Hz on/off fan valve; both hold the pump at 62.8 rad/s with a feed-forward +
+PI speed loop. Built for the physical plants only (docs/controllers.md §2.5). PWM's gradient
+with respect to its gains is zero almost everywhere (docs/controllers.md §3.3).
 """
 
 from __future__ import annotations
@@ -39,9 +15,10 @@ from typing import Any, ClassVar
 
 import jax.numpy as jnp
 
+from .._motor import orifice_root, steady_pressure
 from .._pytree import pytree_dataclass
-from ..plants._base import orifice_root, steady_pressure
-from ._base import Command, Controller
+from .._signals import Command, ControllerInfo
+from ._base import Controller
 
 
 @pytree_dataclass
@@ -105,7 +82,6 @@ class PID(Controller):
     omega_pump: float = 62.8  # [rad/s]
     bias: float = 0.5  # fan-valve bias X_f0 [-]
     tau_d: float = 2.0  # derivative filter [s]
-    control_dt: float = 5.0e-3  # the sample period the controller is designed for [s]
     pump_kp: float = 1.0e-3  # [1/(rad/s)]
     pump_ki: float = 1.0e-2  # [1/rad]
 
@@ -115,18 +91,19 @@ class PID(Controller):
     def init_state(self, params: Any, gains: Any, dtype: Any) -> PIDState:
         return _zero_state(dtype)
 
-    def _loops(self, meas: Any, ref: Any, state: PIDState, params: Any, gains: PIDGains):
+    def _loops(self, meas: Any, ref: Any, state: PIDState, params: Any, gains: PIDGains,
+               dt: float):  # fmt: skip
         X_p, pump_int = pump_hold(self.omega_pump, meas.omega_p, state.pump_integral, params,
-                                  self.control_dt, self.pump_kp, self.pump_ki)  # fmt: skip
-        out, state = pid_step(gains, state, meas.T_e - ref.T_ed, self.bias, self.tau_d,
-                              self.control_dt)  # fmt: skip
+                                  dt, self.pump_kp, self.pump_ki)  # fmt: skip
+        out, state = pid_step(gains, state, meas.T_e - ref.T_ed, self.bias, self.tau_d, dt)
         return X_p, out, dataclasses.replace(state, pump_integral=pump_int)
 
-    def __call__(self, t, meas, ref, state, params, gains):
-        X_p, X_f, state = self._loops(meas, ref, state, params, gains)
+    def __call__(self, t, meas, ref, state, params, gains, dt):
+        X_p, X_f, state = self._loops(meas, ref, state, params, gains, dt)
         z = jnp.zeros_like(meas.T_e)
         limit = (X_f > 1.0).astype(z.dtype) + (X_f < 0.0).astype(z.dtype)
-        return Command(X_p=X_p, X_f=X_f), state, {"guard": z, "limit": limit, "u_pid": X_f}
+        return (Command(X_p=X_p, X_f=X_f), state,
+                ControllerInfo(guard=z, limit=limit, signals={"u_pid": X_f}))  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -139,12 +116,11 @@ class PWM(PID):
     def default_gains(self) -> PIDGains:
         return PIDGains(K_P=0.02, K_I=7.6e-4, K_D=0.04)
 
-    def __call__(self, t, meas, ref, state, params, gains):
-        X_p, out, state = self._loops(meas, ref, state, params, gains)
+    def __call__(self, t, meas, ref, state, params, gains, dt):
+        X_p, out, state = self._loops(meas, ref, state, params, gains, dt)
         phase = jnp.mod(t, self.period)
-        new_period = phase < 0.5 * self.control_dt
+        new_period = phase < 0.5 * dt
         duty = jnp.where(new_period, jnp.clip(out, 0.0, 1.0), state.duty)
         state = dataclasses.replace(state, duty=duty)
         X_f = jnp.where(phase < duty * self.period, 1.0, 0.0).astype(meas.T_e.dtype)
-        z = jnp.zeros_like(meas.T_e)
-        return Command(X_p=X_p, X_f=X_f), state, {"guard": z, "limit": z, "duty": duty}
+        return Command(X_p=X_p, X_f=X_f), state, ControllerInfo.quiet(meas.T_e, duty=duty)

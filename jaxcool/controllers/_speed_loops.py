@@ -2,7 +2,7 @@
 
 The paper's laws (14)/(19) treat the spool opening as if it acted on the speed directly. On the
 valve-controlled motor (7)-(8) it acts only through the load pressure (relative degree 2), and
-the published law stalls the pump (paper-audit notes §0 finding 2; ``docs/backstepping-design.md``
+the published law stalls the pump (``docs/model.md`` §5.3; ``docs/backstepping-design.md``
 §5). This module replaces the speed layer with a two-step backstepping design that uses the load
 pressure as the virtual control. The thermal layer (u_e, u_r, commutation (18)) is unchanged: it
 supplies each loop's speed target and, through ``coupling``, the cross term the loop cancels.
@@ -149,6 +149,29 @@ def valve_root(P_L: Any, motor: MotorParams, dP_min: float) -> tuple[Any, Any]:
     return jnp.sqrt(jnp.where(ok, dP, dP_min)), jnp.logical_not(ok)
 
 
+@pytree_dataclass
+class SpeedLawOutput:
+    """One evaluation of ``motor_speed_law`` (SI)."""
+
+    X: Any  # the opening, clipped to [0, 1]
+    X_unclipped: Any  # the opening before clipping
+    P_Ld: Any  # the virtual control [Pa]
+    P_Ld_dot: Any  # its computed derivative [Pa/s]
+    eta_w: Any  # speed error omega_target - omega [rad/s]
+    eta_P: Any  # pressure error P_Ld - P_L [Pa]
+    omega_dot: Any  # model acceleration from the measured P_L and omega [rad/s^2]
+    guard: Any  # 1.0 when the dP_min guard acted
+    limit: Any  # number of limits that acted (X clipped; P_Ld above P_S - dP_min)
+
+
+@pytree_dataclass
+class LoopIntegrators:
+    """A speed loop's integral states: int eta_w dt [rad], int eta_P dt [Pa*s]."""
+
+    xi_w: Any
+    xi_P: Any
+
+
 def motor_speed_law(
     omega_target: Any,
     omega_target_dot: Any,
@@ -161,7 +184,7 @@ def motor_speed_law(
     settings: SpeedLoopSettings,
     coupling_dot: Any = 0.0,
     flow_offset: Any = 0.0,
-) -> dict[str, Any]:
+) -> SpeedLawOutput:
     """The valve opening of one valve-controlled motor, from the two-step backstepping law.
 
     **Arguments** (SI; scalars, or arrays of one shape; "measured" means noisy samples):
@@ -186,13 +209,7 @@ def motor_speed_law(
       leaves all of dc/dt as a disturbance.
     - ``flow_offset`` [m^3/s]: extra flow command, e.g. the pressure integral ``K_IP * xi_P``.
 
-    **Returns** a dict of arrays:
-    - ``X``: the opening, clipped to [0, 1]; ``X_unclipped``: the opening before clipping;
-    - ``P_Ld``: the virtual control [Pa]; ``P_Ld_dot``: its computed derivative [Pa/s];
-    - ``eta_w``, ``eta_P``: the speed and pressure errors;
-    - ``omega_dot``: the model acceleration from the measured P_L and omega [rad/s^2];
-    - ``guard``: 1.0 when the dP_min guard acted;
-    - ``limit``: the number of limits that acted (X clipped; P_Ld above P_S - dP_min).
+    **Returns** a ``SpeedLawOutput``.
 
     The law (design doc §3):
 
@@ -233,7 +250,7 @@ def motor_speed_law(
     X, clipped = clip_opening(X_unclipped)
     unreachable = P_Ld > m.P_S - settings.dP_min
     dtype = X.dtype
-    return dict(
+    return SpeedLawOutput(
         X=X,
         X_unclipped=X_unclipped,
         P_Ld=P_Ld,
@@ -261,13 +278,12 @@ def integral_action(xi_w: Any, xi_P: Any, eta_w: Any, K_I: Any, K_IP: Any) -> tu
     return K_I * xi_w, K_I * eta_w, K_IP * xi_P
 
 
-def integral_update(xi_w: Any, xi_P: Any, law_out: dict[str, Any], dt: Any) -> tuple[Any, Any]:
+def integral_update(xi: LoopIntegrators, law_out: SpeedLawOutput, dt: Any) -> LoopIntegrators:
     """Advance the integrator states by one control sample (forward Euler, ``dt`` [s]).
 
     Conditional integration is the anti-windup: the states hold while a limit acts (X clipped,
     or P_Ld unreachable), because the law is not realised then.
     """
-    run = law_out["limit"] == 0
-    xi_w = xi_w + dt * jnp.where(run, law_out["eta_w"], 0.0)
-    xi_P = xi_P + dt * jnp.where(run, law_out["eta_P"], 0.0)
-    return xi_w, xi_P
+    run = law_out.limit == 0
+    return LoopIntegrators(xi_w=xi.xi_w + dt * jnp.where(run, law_out.eta_w, 0.0),
+                           xi_P=xi.xi_P + dt * jnp.where(run, law_out.eta_P, 0.0))  # fmt: skip

@@ -97,6 +97,7 @@ def trajectory_arrays(traj: Any) -> dict[str, np.ndarray]:
         "Q_in_W": traj.dist.Q_in, "Q_o_W": traj.dist.Q_o, "T_inf_K": traj.dist.T_inf,
         "meas_T_e_K": traj.meas.T_e,
     }  # fmt: skip
-    for k, v in traj.info.items():
+    info = {"guard": traj.info.guard, "limit": traj.info.limit, **traj.info.signals}
+    for k, v in info.items():
         out[f"info_{k}"] = v
     return {k: np.asarray(v) for k, v in out.items()}

@@ -1,11 +1,9 @@
 """Plant models at three fidelity levels, behind one interface (``Plant``)."""
 
-from ._base import Disturbance as Disturbance
 from ._base import Flows as Flows
 from ._base import Plant as Plant
 from ._base import PlantState as PlantState
 from ._base import ValveState as ValveState
-from ._base import steady_pressure as steady_pressure
 from ._hydraulic import HydraulicPlant as HydraulicPlant
 from ._paper import PaperPlant as PaperPlant
 from ._valves import ValvePlant as ValvePlant

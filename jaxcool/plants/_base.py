@@ -16,10 +16,10 @@ from typing import Any, ClassVar
 
 import jax.numpy as jnp
 
-from .._params import MotorParams, PlantParams
+from .._params import PlantParams
 from .._pytree import pytree_dataclass
 from .._scenario import InitialState
-from ..controllers._base import Command, Measurement
+from .._signals import Command, Disturbance, Measurement
 
 
 @pytree_dataclass
@@ -59,15 +59,6 @@ class Flows:
     hyd_f: Any  # P_Lf * Q_Lf
 
 
-@pytree_dataclass
-class Disturbance:
-    """Exogenous inputs at one time."""
-
-    Q_in: Any  # [W]
-    Q_o: Any  # [W]
-    T_inf: Any  # [K]
-
-
 def thermal_rhs(state: PlantState, params: PlantParams, dist: Disturbance):
     """Eqs. (1)-(2): returns (dT_e/dt, dT_r/dt, heat carried to the air [W])."""
     delta = state.dT_e - state.dT_r  # T_e - T_r, exact in deviation coordinates
@@ -79,29 +70,12 @@ def thermal_rhs(state: PlantState, params: PlantParams, dist: Disturbance):
     return dTe, dTr, q_air
 
 
-def load_torque(omega: Any, motor: MotorParams) -> Any:
-    """T_L = T_L0 + T_L2 * omega^2 [N*m] (constant when T_L2 = 0, as in the paper)."""
-    return motor.T_L0 + motor.T_L2 * omega * omega
-
-
-def orifice_root(dp: Any, dp_lam: float = 2.0e5) -> Any:
-    """Signed, smooth square root for orifice flow: dp / (dp^2 + dp_lam^2)^(1/4) [sqrt(Pa)].
-
-    Equal to sign(dp) sqrt(|dp|) to within (dp_lam/dp)^2/4 (0.13 % at the pump's 2.76 MPa valve
-    drop, 0.02 % at the fan's 6.4 MPa), linear below ~dp_lam, and smooth at 0. Why: with a plain
-    square root the load-pressure mode of eq. (7) gets infinitely fast as P_L -> P_S (a motor
-    starting from rest or stalled with its valve open), so any fixed-step explicit integrator
-    chatters there, silently. With dp_lam = 0.2 MPa its slope is at most 1/sqrt(dp_lam), which
-    bounds that mode at (2 beta/V_t) C_d w x_m / sqrt(rho) / sqrt(dp_lam) ~ 1.9e4 1/s for the
-    bench fan at full opening (5.9e3 1/s for the pump), inside RK4's stability limit at the
-    hydraulic plant's 0.125 ms sub-step. For P_L > P_S the flow reverses, as a real orifice's.
-    """
-    return dp / jnp.sqrt(jnp.sqrt(dp * dp + dp_lam * dp_lam))
-
-
-def valve_flow(x: Any, P_L: Any, motor: MotorParams) -> Any:
-    """Eq. (6): Q = C_d w x sqrt((P_S - P_L)/rho) [m^3/s] for an opening x in [0, x_m]."""
-    return motor.C_d * motor.w * x * orifice_root(motor.P_S - P_L) / jnp.sqrt(motor.rho)
+#: Physical bounds of a sound state (``Plant.within_bounds``): the hottest coolant [K] ...
+T_MAX = 1000.0
+#: ... speeds up to this many times the rated maximum (omega_p_max, omega_f_max) ...
+OMEGA_MAX_FACTOR = 10.0
+#: ... and load pressures up to this many times the supply pressure P_S.
+PRESSURE_FACTOR = 4.0
 
 
 class Plant(abc.ABC):
@@ -126,6 +100,23 @@ class Plant(abc.ABC):
     ) -> tuple[PlantState, Flows]:
         """Time derivative of the state and the power flows."""
 
+    def within_bounds(self, state: PlantState, params: PlantParams) -> Any:
+        """Whether ``state`` is physically possible; a step that leaves these bounds has blown up
+        (a step past the integrator's stability limit), and the simulator stops trusting it.
+
+        The bounds are wide (no sound run comes near them) but physical: temperatures between
+        0 K and ``T_MAX``, speeds within ``OMEGA_MAX_FACTOR`` times each motor's rated maximum,
+        load pressures within ``PRESSURE_FACTOR`` times the supply pressure.
+        """
+        T_e, T_r = params.T_ref + state.dT_e, params.T_ref + state.dT_r
+        ok = (T_e > 0.0) & (T_e < T_MAX) & (T_r > 0.0) & (T_r < T_MAX)
+        for omega, omega_max in ((state.omega_p, params.omega_p_max),
+                                 (state.omega_f, params.omega_f_max)):  # fmt: skip
+            ok &= jnp.abs(omega) <= OMEGA_MAX_FACTOR * omega_max
+        for P_L, motor in ((state.P_Lp, params.pump), (state.P_Lf, params.fan)):
+            ok &= jnp.abs(P_L) <= PRESSURE_FACTOR * motor.P_S
+        return ok
+
     def measure(self, state: PlantState, params: PlantParams, dist: Disturbance) -> Measurement:
         """Noise-free sensor values (the simulator adds noise)."""
         return Measurement(
@@ -137,8 +128,3 @@ class Plant(abc.ABC):
             P_Lp=state.P_Lp,
             P_Lf=state.P_Lf,
         )
-
-
-def steady_pressure(omega: Any, motor: MotorParams) -> Any:
-    """Load pressure that holds ``omega`` constant: (B_m omega + T_L) / D_m [Pa] (eq. 8)."""
-    return (motor.B_m * omega + load_torque(omega, motor)) / motor.D_m

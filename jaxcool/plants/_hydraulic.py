@@ -25,8 +25,9 @@ from typing import Any
 
 import jax.numpy as jnp
 
+from .._motor import load_torque, steady_pressure, valve_flow
 from .._params import MotorParams, PlantParams
-from ._base import Flows, Plant, PlantState, load_torque, steady_pressure, thermal_rhs, valve_flow
+from ._base import Flows, Plant, PlantState, thermal_rhs
 
 
 def motor_rhs(omega: Any, P_L: Any, x: Any, motor: MotorParams) -> tuple[Any, Any, Any]:

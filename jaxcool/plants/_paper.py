@@ -7,8 +7,8 @@ States T_e, T_r, omega_p, omega_f; the load pressures are prescribed constants
     f = (D_m^2 + B_m C_im) / (D_m x_m) P_L - T_L / x_m,   M = (B_m / D_m) C_d w sqrt((P_S - P_L)/rho).
 
 With P_L held fixed, X acts on the speed directly (and with a negative sign). On the physical
-motor it does not: substituting the true P_L-dot of eq. (7) cancels X exactly (paper-audit notes
-§1.4). This plant exists to reproduce the paper's numerical study, not as a model of the bench.
+motor it does not: substituting the true P_L-dot of eq. (7) cancels X exactly (docs/model.md
+§5.1). This plant exists to reproduce the paper's numerical study, not as a model of the bench.
 
 Sub-step: the thermal modes are slow (C_e/(M1 omega_p) ~ 8 s) and the speed equation is an
 integrator of the held input, so RK4 is exact on it; 1 ms is ample (5 per 5 ms sample).
@@ -21,8 +21,9 @@ from typing import Any
 
 import jax.numpy as jnp
 
+from .._motor import load_torque, orifice_root
 from .._params import MotorParams, PlantParams
-from ._base import Flows, Plant, PlantState, load_torque, orifice_root, thermal_rhs
+from ._base import Flows, Plant, PlantState, thermal_rhs
 
 
 def reduced_f_M(omega: Any, motor: MotorParams) -> tuple[Any, Any]:

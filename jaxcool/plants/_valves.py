@@ -29,9 +29,10 @@ from typing import Any
 
 import jax.numpy as jnp
 
+from .._motor import orifice_root
 from .._params import MotorParams, PlantParams, ValveParams
-from ..controllers._base import Command
-from ._base import Flows, PlantState, ValveState, orifice_root, thermal_rhs
+from .._signals import Command
+from ._base import Flows, PlantState, ValveState, thermal_rhs
 from ._hydraulic import HydraulicPlant, motor_rhs
 
 

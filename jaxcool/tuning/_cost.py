@@ -70,5 +70,5 @@ def cost_and_metrics(traj: Any, w: CostWeights) -> tuple[Any, dict[str, Any]]:
     for k in ("eta_ess_K", "rms_error_settled_K", "soft_peak_K", "p_sys_W", "p_pump_W",
               "p_fan_W", "saturation_fraction", "guard_fraction"):  # fmt: skip
         aux[k] = m[k]
-    aux["finite"] = jnp.asarray(traj.first_nonfinite < 0)
+    aux["finite"] = jnp.asarray(traj.sound)  # sound: finite and within the physical bounds
     return sum(t[k] for k in TERMS), aux

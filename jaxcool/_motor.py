@@ -1,0 +1,43 @@
+"""The physics of one valve-controlled hydraulic motor that plants and controllers share.
+
+The plants integrate it; model-based controllers invert it (a steady-state valve opening, a
+steady load pressure). Both import it from here, so neither depends on the other.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax.numpy as jnp
+
+from ._params import MotorParams
+
+
+def load_torque(omega: Any, motor: MotorParams) -> Any:
+    """T_L = T_L0 + T_L2 * omega^2 [N*m] (constant when T_L2 = 0, as in the paper)."""
+    return motor.T_L0 + motor.T_L2 * omega * omega
+
+
+def orifice_root(dp: Any, dp_lam: float = 2.0e5) -> Any:
+    """Signed, smooth square root for orifice flow: dp / (dp^2 + dp_lam^2)^(1/4) [sqrt(Pa)].
+
+    Equal to sign(dp) sqrt(|dp|) to within (dp_lam/dp)^2/4 (0.13 % at the pump's 2.76 MPa valve
+    drop, 0.02 % at the fan's 6.4 MPa), linear below ~dp_lam, and smooth at 0. Why: with a plain
+    square root the load-pressure mode of eq. (7) gets infinitely fast as P_L -> P_S (a motor
+    starting from rest or stalled with its valve open), so any fixed-step explicit integrator
+    chatters there, silently. With dp_lam = 0.2 MPa its slope is at most 1/sqrt(dp_lam), which
+    bounds that mode at (2 beta/V_t) C_d w x_m / sqrt(rho) / sqrt(dp_lam) ~ 1.9e4 1/s for the
+    bench fan at full opening (5.9e3 1/s for the pump), inside RK4's stability limit at the
+    hydraulic plant's 0.125 ms sub-step. For P_L > P_S the flow reverses, as a real orifice's.
+    """
+    return dp / jnp.sqrt(jnp.sqrt(dp * dp + dp_lam * dp_lam))
+
+
+def valve_flow(x: Any, P_L: Any, motor: MotorParams) -> Any:
+    """Eq. (6): Q = C_d w x sqrt((P_S - P_L)/rho) [m^3/s] for an opening x in [0, x_m]."""
+    return motor.C_d * motor.w * x * orifice_root(motor.P_S - P_L) / jnp.sqrt(motor.rho)
+
+
+def steady_pressure(omega: Any, motor: MotorParams) -> Any:
+    """Load pressure that holds ``omega`` constant: (B_m omega + T_L) / D_m [Pa] (eq. 8)."""
+    return (motor.B_m * omega + load_torque(omega, motor)) / motor.D_m
