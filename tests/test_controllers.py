@@ -4,6 +4,7 @@ published pump law on it (docs/model.md §5.3)."""
 import dataclasses
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -115,3 +116,31 @@ def test_check_valve_lets_a_closed_fan_coast():
     assert P.min() > -1.2 * f.D_m * 150.0 / f.G_cv
     w = np.asarray(tr.state.omega_f)
     assert 0.0 < w[-1] < w[0]  # decelerating, not stopped dead within a second
+
+
+def test_the_configured_sample_period_reaches_every_controller():
+    """SimConfig.control_dt is the one source of the sample period: simulate hands it to the
+    controller at every call, and the PID's integrators and the PWM latch use it."""
+
+    @dataclasses.dataclass(frozen=True)
+    class Probe(jc.controllers.ConstantCommand):
+        def __call__(self, t, meas, ref, state, params, gains, dt):
+            cmd, state, _ = super().__call__(t, meas, ref, state, params, gains, dt)
+            return cmd, state, jc.ControllerInfo.quiet(meas.T_e, dt=meas.T_e * 0 + dt)
+
+    scen = dataclasses.replace(jc.get_scenario("paper-test2"), duration=0.2, settle=0.0)
+    for Ts in (5e-3, 1e-2):
+        tr = jc.simulate(jc.get_plant("hydraulic"), Probe(), jc.bench(), Probe().default_gains(),
+                         scen, jax.random.PRNGKey(0),
+                         jc.SimConfig(control_dt=Ts, noise=False, save_every=1))  # fmt: skip
+        np.testing.assert_array_equal(np.asarray(tr.info.signals["dt"]), Ts)
+        np.testing.assert_allclose(np.diff(np.asarray(tr.t)), Ts, rtol=1e-12)
+    # the PID integrates e dt with the period it is given
+    pid = jc.get_controller("pid")
+    meas = jc.Measurement(T_e=323.0, T_r=318.0, T_inf=300.0, omega_p=62.8, omega_f=150.0,
+                          P_Lp=7e5, P_Lf=4.5e5)
+    ref = jc.Reference(T_ed=322.0)
+    s0 = pid.init_state(jc.bench(), pid.default_gains(), jnp.float64)
+    for Ts in (5e-3, 2e-2):
+        _, s1, _ = pid(0.0, meas, ref, s0, jc.bench(), pid.default_gains(), Ts)
+        np.testing.assert_allclose(float(s1.integral), 1.0 * Ts, rtol=1e-12)
