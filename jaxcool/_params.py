@@ -10,6 +10,7 @@ Units: K, W, J/K, rad/s, Pa, m, m^3/rad, N*m, kg*m^2, s.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 from typing import Any
 
@@ -283,7 +284,7 @@ def get_params(name: str) -> PlantParams:
     """A bundled parameter set by name (``jaxcool list`` shows them)."""
     try:
         return PARAM_SETS[name]()
-    except KeyError:
+    except (KeyError, TypeError):
         raise ValueError(
             f"unknown parameter set '{name}'; valid: {', '.join(sorted(PARAM_SETS))}"
         ) from None
@@ -304,10 +305,8 @@ def with_overrides(params: PlantParams, overrides: dict[str, Any]) -> PlantParam
     valid = set(field_paths(params))
     for path, value in flat.items():
         if path not in valid:
-            raise ValueError(
-                f"unknown parameter '{path}'; valid parameters: {', '.join(sorted(valid))}"
-            )
-        params = _set_path(params, path.split("."), value)
+            raise ValueError(_unknown_parameter(path, value, valid))
+        params = _set_path(params, path.split("."), value, path)
     return validate_params(params)
 
 
@@ -322,15 +321,30 @@ def flatten_dict(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def _set_path(obj: Any, parts: list[str], value: Any) -> Any:
+def _unknown_parameter(path: str, value: Any, valid: set[str]) -> str:
+    """One line: what is wrong with ``path`` and the nearest valid names (not all ~70)."""
+    if not path.strip(". "):
+        return f"parameter name is empty (value {value!r}); give NAME=VALUE, e.g. pump.J=1e-4"
+    inner = sorted(v for v in valid if v.startswith(path + "."))
+    if inner:
+        shown = ", ".join(inner[:6]) + (", ..." if len(inner) > 6 else "")
+        return (f"parameter '{path}' = {value!r}: '{path}' is a table, not a number; set one "
+                f"of its fields ({shown})")  # fmt: skip
+    near = difflib.get_close_matches(path, sorted(valid), n=5, cutoff=0.5)
+    hint = f"did you mean {', '.join(near)}? " if near else ""
+    return (f"unknown parameter '{path}'; {hint}valid names: docs/parameters.md "
+            "(e.g. C_e, M1, pump.J, fan.D_m, omega_po)")  # fmt: skip
+
+
+def _set_path(obj: Any, parts: list[str], value: Any, full: str = "") -> Any:
     if len(parts) == 1:
-        return replace(obj, **{parts[0]: _as_number(parts[0], value)})
-    return replace(obj, **{parts[0]: _set_path(getattr(obj, parts[0]), parts[1:], value)})
+        return replace(obj, **{parts[0]: _as_number(full or parts[0], value)})
+    return replace(obj, **{parts[0]: _set_path(getattr(obj, parts[0]), parts[1:], value, full)})
 
 
 def _as_number(name: str, value: Any) -> Any:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.ndarray, jnp.ndarray)):
-        raise ValueError(f"parameter '{name}' must be a number, got {value!r}")
+        raise ValueError(f"parameter '{name}' = {value!r}: must be a number")
     return float(value) if isinstance(value, (int, float)) else value
 
 

@@ -1,4 +1,4 @@
-"""The ``jaxcool`` command line: ``jaxcool simulate``, ``jaxcool list``, ...
+"""The jaxcool command line: jaxcool simulate | tune | pareto | sweep | reproduce | list.
 
 Every run writes its results (metrics.json, trajectory.npz, config.toml, PNG plots) to ``--out``
 and prints a short summary. Bad input exits with status 2 and a one-line reason.
@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -31,6 +29,8 @@ def _parse_assignments(items: list[str] | None, what: str) -> dict[str, float]:
         if "=" not in item:
             raise InputError(f"--{what} expects NAME=VALUE, got '{item}'")
         k, v = item.split("=", 1)
+        if not k.strip():
+            raise InputError(f"--{what} '{item}': the name before '=' is empty; give NAME=VALUE")
         try:
             out[k.strip()] = float(v)
         except ValueError:
@@ -67,6 +67,35 @@ def cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def _out(args: argparse.Namespace, resumable: bool = False) -> Path:
+    """The output-folder policy (``jaxcool.io.outdir``), applied before any computation."""
+    from .io.outdir import prepare  # deferred: the standard library only, but keep --help fast
+
+    od = prepare(args.out, force=args.force, resume=getattr(args, "resume", False),
+                 resumable=resumable)  # fmt: skip
+    args.outdir = od  # main() removes the folder again if the command fails before writing
+    return od.path
+
+
+def _solver(name: str | None) -> dict[str, str]:
+    """``{"solver": name}`` for a ``[sim]`` table, checked against ``jaxcool.SOLVERS`` (the
+    registry of the installed version, so new solvers need no change here)."""
+    if name is None:
+        return {}
+    from ._integrate import SOLVERS  # deferred: loads jax
+
+    if name not in SOLVERS:
+        raise InputError(f"--solver {name!r}: unknown; valid: {', '.join(SOLVERS)}")
+    return {"solver": name}
+
+
+def _bar(progress: bool, total: int, desc: str) -> Any:
+    from tqdm import tqdm  # deferred: only a command that reports progress needs it
+
+    return tqdm(total=total, desc=desc, unit="phase", file=sys.stderr, disable=not progress,
+                dynamic_ncols=True, leave=False)  # fmt: skip
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     # deferred: these load jax and matplotlib
     import jax
@@ -77,18 +106,20 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from ._metrics import metrics, status
     from ._scenario import scenario_to_dict
     from ._simulate import hydraulic_power, simulate
-    from .io.files import dumps_toml, to_python, trajectory_arrays, write_json
-    from .io.plots import plot_run
+    from ._summaries import simulate_lines
+    from .io.files import to_python, trajectory_arrays, write_json, write_toml
+    from .io.outdir import write_npz
     from .setup import resolve
 
     study = resolve(args.plant, args.controller, args.params, args.scenario,
                     overrides=_parse_assignments(args.set, "set"),
                     gains=_parse_assignments(args.gain, "gain"), load=args.load,
-                    duration=args.duration,
+                    duration=args.duration, settle=args.settle,
                     sim={"noise": not args.no_noise, "save_every": args.save_every,
-                         "substeps": args.substeps},
+                         "substeps": args.substeps, **_solver(args.solver)},
                     names={"controller": "--controller", "duration": "--duration",
                            "gains": "--gain"})  # fmt: skip
+    out = _out(args)
     _notify(study.notices)
     plant, controller, params, gains, scenario = study.loop
     config = study.sim
@@ -96,21 +127,21 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     params_d = _params.cast(params, dtype)
     key = jax.random.PRNGKey(args.seed)
 
+    bar = _bar(not args.no_progress, 3, "simulate: compiling and running")
     t0 = time.perf_counter()
     traj = jax.block_until_ready(simulate(plant, controller, params_d, gains, scenario, key, config))
     wall = time.perf_counter() - t0
-    m = metrics(traj)
-    st = status(traj)
-
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    result = {**to_python(m), "status": to_python(st), "wall_time_s": wall,
+    bar.update(1)
+    bar.set_description_str("simulate: writing files")
+    m = {k: float(v) for k, v in to_python(metrics(traj)).items() if v is not None}
+    st = to_python(status(traj))
+    result = {**to_python(metrics(traj)), "status": st, "wall_time_s": wall,
               "plant": plant.name, "controller": controller.name, "scenario": scenario.name,
-              "params": args.params, "seed": args.seed}  # fmt: skip
+              "params": args.params, "seed": args.seed, "settle_s": scenario.settle}  # fmt: skip
     write_json(out / "metrics.json", result)
     arrays = trajectory_arrays(traj)
     power = np.asarray(hydraulic_power(plant, traj, params_d))
-    np.savez_compressed(out / "trajectory.npz", hyd_power_W=power, **arrays)
+    write_npz(out / "trajectory.npz", hyd_power_W=power, **arrays)
     config_out = {
         "plant": plant.name, "controller": controller.name, "seed": args.seed,
         "dtype": "float32" if args.float32 else "float64",
@@ -118,43 +149,46 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         "gains": to_python(dataclasses.asdict(gains)) if dataclasses.is_dataclass(gains) else {},
         "params": _params.to_dict(params), "scenario": scenario_to_dict(scenario),
     }  # fmt: skip
-    (out / "config.toml").write_text(dumps_toml(config_out))
+    write_toml(out / "config.toml", config_out)
+    bar.update(1)
+    bar.set_description_str("simulate: plots")
     title = f"{scenario.name} | {plant.name} | {controller.name} | {args.params}"
-    plot_run(arrays, power, out, title)
+    from .io.plots import plot_run  # deferred: matplotlib loads only to draw
 
-    sound = bool(st.get("sound", st["finite"]))
-    first = st.get("first_bad_sample", st.get("first_nonfinite_sample"))
-    ok = "finite" if sound else f"NOT SOUND from sample {int(first)}"
-    print(f"{title}: {scenario.duration:g} s simulated in {wall:.1f} s ({ok})")
-    print(f"  eta_ess = {result['eta_ess_K']:.3f} K  rms = {result['rms_error_K']:.3f} K  "
-          f"peak = {result['peak_error_K']:.3f} K  P_sys = {result['p_sys_W']:.1f} W  "
-          f"saturated {100 * result['saturation_fraction']:.1f} % of samples")  # fmt: skip
+    plot_run(arrays, power, out, title, settle=scenario.settle, limits=_limits(params),
+             p_sys=m.get("p_sys_W"))  # fmt: skip
+    bar.close()
+
+    nan = {k: float("nan") for k in result if k.endswith(("_K", "_W", "fraction"))}
+    lines, sound = simulate_lines(title, {**nan, **m}, st, scenario.duration, scenario.settle,
+                                  wall, config.control_dt)  # fmt: skip
+    print("\n".join(lines))
     print(f"  results in {out}/")
     return 0 if sound else 1
 
 
-def _print_tuning(summary: dict[str, Any], out: Path) -> None:
-    print(f"tuned {', '.join(summary['tuned'])} of '{summary['controller']}' on "
-          f"'{summary['plant']}' ({summary['gradient']}-mode gradients, "
-          f"{summary['iterations']} iterations): J {summary['J_initial']:.4g} -> {summary['J']:.4g}")
-    for name, m in summary["metrics"].items():
-        m0 = summary["initial_metrics"][name]
-        print(f"  {name}: |eta_ess| {m0['eta_ess_K']:.3f} -> {m['eta_ess_K']:.3f} K, "
-              f"P_sys {m0['p_sys_W']:.1f} -> {m['p_sys_W']:.1f} W")
-    print("  gains: " + ", ".join(f"{k}={v:.4g}" for k, v in summary["gains"].items()))
-    print(f"  results in {out}/ (best_gains.json, history.csv, cost_history.png)")
+def _limits(params: Any) -> dict[str, float]:
+    """The actuator and speed limits the plots draw as lines (SI)."""
+    lim = {"X_min": 0.0, "X_max": 1.0}
+    for k in ("omega_p_max", "omega_f_max", "omega_po"):
+        v = getattr(params, k, None)
+        if v is not None:
+            lim[k] = float(v)
+    return lim
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
     # deferred: tuning loads jax
+    from ._summaries import tune_lines
     from .tuning import load_config, run_robust, run_tune
+    from .tuning._driver import override
 
-    cfg = load_config(args.config)
-    if args.iterations is not None:
-        if args.iterations < 1:
-            raise InputError(f"--iterations {args.iterations} must be an integer >= 1")
-        cfg = dataclasses.replace(cfg, iterations=args.iterations)
-    out = Path(args.out)
+    cfg = override(load_config(args.config), args.iterations, args.duration, args.settle)
+    if args.robust:
+        from .tuning._robust import load_robust
+
+        load_robust(args.robust)  # a bad risk file fails before the folder is touched
+    out = _out(args, resumable=True)
     progress = not args.no_progress
     try:
         if args.robust:
@@ -163,17 +197,23 @@ def cmd_tune(args: argparse.Namespace) -> int:
             summary = run_tune(cfg, out, resume=args.resume, progress=progress)
     except KeyboardInterrupt:
         return 130
-    _print_tuning(summary, out)
+    print("\n".join(tune_lines(summary)))
+    print(f"  results in {out}/ (best_gains.json, history.csv, cost_history.png, "
+          "tuned_vs_initial.png)")
     return 0
 
 
 def cmd_pareto(args: argparse.Namespace) -> int:
     # deferred: tuning loads jax
     from .tuning import run_pareto
+    from .tuning._pareto import load_pareto_config
 
-    out = Path(args.out)
+    load_pareto_config(args.config)  # a bad config fails before the folder is touched
+    out = _out(args, resumable=True)
     try:
-        rows = run_pareto(args.config, out, resume=args.resume, progress=not args.no_progress)
+        rows = run_pareto(args.config, out, resume=args.resume, progress=not args.no_progress,
+                          iterations=args.iterations, duration=args.duration,
+                          settle=args.settle)  # fmt: skip
     except KeyboardInterrupt:
         return 130
     print(f"{'controller':<13} {'point':<14} {'lambda':>6} {'|eta_ess| [K]':>13} {'P_sys [W]':>9}")
@@ -182,48 +222,37 @@ def cmd_pareto(args: argparse.Namespace) -> int:
         flag = "  (dominated)" if r.get("dominated") else ""
         print(f"{r['controller']:<13} {r['kind']:<14} {lam:>6} {r['eta_ess_K']:>13.3f} "
               f"{r['p_sys_W']:>9.1f}{flag}")  # fmt: skip
+    print("  |eta_ess| after each scenario's settling time; P_sys the mean over the run")
     print(f"  results in {out}/ (front.csv, front.png, one tuning folder per controller)")
     return 0
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     # deferred: the reproductions load jax
-    from .reproduce import reproduce
+    from .reproduce import check_study, reproduce
 
-    out = Path(args.out)
-    reproduce(args.study, out)
+    check_study(args.study)
+    solver = _solver(args.solver).get("solver")
+    out = _out(args)
+    res = reproduce(args.study, out, duration=args.duration, settle=args.settle, solver=solver,
+                    progress=not args.no_progress)  # fmt: skip
+    _notify(res.get("notices", ()))
     print((out / "report.md").read_text())
     print(f"results in {out}/")
     return 0
 
 
-def _one_host_device_per_core() -> None:
-    """Before JAX starts its backends: make one CPU device per core, unless XLA_FLAGS already
-    sets the count. XLA runs a vmapped batch on one CPU device on about one core, so the sweep
-    shards its samples over these devices (``python benchmarks/sweep_devices.py --counts 0,2``
-    measures the gain). On a GPU machine the GPUs stay the default devices."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_force_host_platform_device_count" in flags:
-        return
-    try:  # deferred: a private JAX hook, asked without starting a backend
-        from jax._src import xla_bridge
-
-        started = xla_bridge.backends_are_initialized()
-    except (ImportError, AttributeError):  # a JAX without this private hook: leave it alone
-        return
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    if not started and cores and cores > 1:
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={cores}".strip()
-
-
 def cmd_sweep(args: argparse.Namespace) -> int:
-    _one_host_device_per_core()
+    from ._host_devices import one_host_device_per_core  # no jax: it must run before jax
+
+    one_host_device_per_core()
     # deferred: after XLA_FLAGS is set, these load jax
     import jax
     import jax.numpy as jnp
 
     from . import _params
     from ._scenario import scenario_to_dict
+    from ._summaries import sweep_lines
     from .io.files import to_python
     from .setup import resolve
     from .sweep import SUMMARY_METRICS, read_sweep_config, run_sweep, write_sweep
@@ -240,10 +269,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             raise InputError(f"{flag} {v} must be an integer >= 1")
     src = cfg.source or None
     study = resolve(cfg.plant, cfg.controller, cfg.params, cfg.scenario, gains=cfg.gains,
-                    load=cfg.load, settle=cfg.settle, sim={"noise": cfg.noise, **cfg.sim},
+                    load=cfg.load, settle=args.settle if args.settle is not None else cfg.settle,
+                    sim={"noise": cfg.noise, **cfg.sim, **_solver(args.solver)},
                     duration=args.duration if args.duration is not None else cfg.duration,
                     source=src,
                     names={"duration": "--duration"} if args.duration is not None else None)
+    out = _out(args)
     _notify(study.notices)
     plant, controller, params, gains, scenario = study.loop
     config = study.sim
@@ -273,26 +304,56 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         "params": _params.to_dict(params), "scenario": scenario_to_dict(scenario),
         "uncertainty": spec_to_dict(spec),
     }  # fmt: skip
-    out = Path(args.out)
+    bar = _bar(not args.no_progress and not args.no_plots, 1, "sweep: files and plots")
     summary = write_sweep(result, out, config_out, plots=not args.no_plots)
+    bar.close()
 
     info = result.info
     print(f"sweep {scenario.name} | {plant.name} | {controller.name} | {cfg.params}: {n} "
           f"samples ({summary['n_failed']} failed) in {wall:.1f} s (compile "
           f"{info['compile_s']:.1f} s), {info['devices']} device(s), chunks of {info['chunk']}")  # fmt: skip
-    for name in SUMMARY_METRICS:
-        s = summary[name]
-        print(f"  {name:<20} mean {s['mean']:.4g}  p50 {s['p50']:.4g}  p95 {s['p95']:.4g}  "
-              f"p99 {s['p99']:.4g}  worst {s['worst']:.4g} (sample {s['worst_index']})")  # fmt: skip
-    rho = {k: v for k, v in summary["spearman_eta_ess"].items() if math.isfinite(v)}
-    top = sorted(rho, key=lambda k: -abs(rho[k]))[:4]
-    print("  eta_ess rank correlation: " + ", ".join(f"{k} {rho[k]:+.2f}" for k in top))
+    print("\n".join(sweep_lines(summary, SUMMARY_METRICS, n)))
     print(f"  results in {out}/")
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with the CLI's error contract: one line on stderr, exit status 2."""
+
+    def error(self, message: str) -> Any:  # argparse's hook for every usage error
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _common(sp: argparse.ArgumentParser, default_out: str, resume: bool = False,
+            duration: bool = True, solver: bool = False) -> None:
+    sp.add_argument("--out", default=default_out, help=f"output folder (default {default_out})")
+    sp.add_argument("--force", action="store_true",
+                    help="replace the files jaxcool wrote in a non-empty --out (others are kept)")
+    if resume:
+        sp.add_argument("--resume", action="store_true",
+                        help="continue the run in --out from its checkpoint")
+    if duration:
+        sp.add_argument("--duration", type=float, metavar="S",
+                        help="override every scenario's duration [s] (settling time capped at "
+                             "half of it, with a notice)")  # fmt: skip
+        sp.add_argument("--settle", type=float, metavar="S",
+                        help="override the settling time [s] after which metrics are taken")
+    if solver:
+        sp.add_argument("--solver", metavar="NAME",
+                        help="integrator (a name of jaxcool.SOLVERS; default rk4)")
+    sp.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+DESCRIPTION = """jaxcool: simulate, tune and sweep the hydraulic-actuated engine cooling system.
+
+Every command writes its results to --out and prints a short summary. A non-empty --out is
+refused unless --force (replaces the files jaxcool wrote there) or --resume (tune, pareto).
+Bad input exits with status 2 and one line naming the field, the value and what is valid."""
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="jaxcool", description=__doc__.splitlines()[0])
+    p = _Parser(prog="jaxcool", description=DESCRIPTION,
+                formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("simulate", help="simulate one closed-loop run and write its results")
@@ -308,35 +369,31 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--gain", action="append", metavar="NAME=VALUE", help="override a gain")
     s.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
     s.add_argument("--no-noise", action="store_true", help="switch the sensor noise off")
-    s.add_argument("--duration", type=float, help="override the scenario's duration [s]")
     s.add_argument("--save-every", type=int, default=20, help="keep every N-th control sample")
-    s.add_argument("--substeps", type=int, help="RK4 sub-steps per 5 ms sample")
+    s.add_argument("--substeps", type=int, help="integrator sub-steps per 5 ms sample")
     s.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
-    s.add_argument("--out", default="runs/simulate", help="output folder")
+    _common(s, "runs/simulate", solver=True)
     s.set_defaults(func=cmd_simulate)
 
     r = sub.add_parser("reproduce", help="reproduce the paper's results (report.md, figures)")
     r.add_argument("study", help="fig3 | test1 | test2 | table3 | all")
-    r.add_argument("--out", default="experiments/results", help="output folder")
+    _common(r, "runs/reproduce", solver=True)
     r.set_defaults(func=cmd_reproduce)
 
     t = sub.add_parser("tune", help="tune controller gains by gradient descent (optax)")
     t.add_argument("--config", required=True, help="tuning config TOML (see tuning/)")
-    t.add_argument("--out", default="runs/tune", help="output folder")
-    t.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint")
     t.add_argument("--iterations", type=int, help="override run.iterations")
     t.add_argument("--robust", metavar="RISK.toml",
                    help="robust tuning over Monte Carlo batches: a TOML with the risk measure "
                         "and uncertainty spec (see tuning/robust-*.toml)")  # fmt: skip
-    t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
+    _common(t, "runs/tune", resume=True)
     t.set_defaults(func=cmd_tune)
 
     sw = sub.add_parser("sweep", help="Monte Carlo sweep over parameter and scenario uncertainty")
     sw.add_argument("--config", help="sweep config TOML (see tuning/sweep-paper-test2.toml); "
                     "default: hydraulic, backstepping, bench, paper-test2")
     sw.add_argument("--n", type=int, help="number of samples (default: the config's n)")
-    sw.add_argument("--out", default="runs/sweep", help="output folder")
     sw.add_argument("--seed", type=int, help="seed of the samples and their noise (default 0)")
     sw.add_argument("--chunk", type=int, help="samples per batch (default: fit 1 GiB per device)")
     sw.add_argument("--devices", type=int, metavar="K",
@@ -345,24 +402,31 @@ def build_parser() -> argparse.ArgumentParser:
                          "--xla_force_host_platform_device_count)")
     sw.add_argument("--uncertainty", metavar="FILE",
                     help="uncertainty spec TOML (default: the config's, else the bundled one)")
-    sw.add_argument("--duration", type=float, help="override the scenario's duration [s]")
     sw.add_argument("--grad-worst", type=int, default=0, metavar="K",
                     help="also the gradient sensitivity of the K worst samples (forward-mode AD)")
     sw.add_argument("--no-plots", action="store_true", help="write no PNG plots")
-    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _common(sw, "runs/sweep", solver=True)
     sw.set_defaults(func=cmd_sweep)
 
     pa = sub.add_parser("pareto", help="tracking-power front: tune for a sweep of lambda")
     pa.add_argument("--config", required=True, help="Pareto config TOML (tuning/pareto-*.toml)")
-    pa.add_argument("--out", default="runs/pareto", help="output folder")
-    pa.add_argument("--resume", action="store_true", help="continue each tuning from its checkpoint")
-    pa.add_argument("--no-progress", action="store_true", help="no progress bar")
+    pa.add_argument("--iterations", type=int, help="override every tuning config's iterations")
     pa.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
+    _common(pa, "runs/pareto", resume=True)
     pa.set_defaults(func=cmd_pareto)
 
     ls = sub.add_parser("list", help="list scenarios, plants, parameter sets and controllers")
     ls.set_defaults(func=cmd_list)
     return p
+
+
+def _one_line(e: BaseException) -> str:
+    """The error as one line: a multi-line message is joined, an OSError names its file."""
+    if isinstance(e, OSError) and not isinstance(e, FileExistsError) and e.filename:
+        msg = f"{e.filename}: {e.strerror or e}"
+    else:
+        msg = str(e) or type(e).__name__
+    return " ".join(part.strip() for part in msg.splitlines() if part.strip())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -374,8 +438,11 @@ def main(argv: list[str] | None = None) -> int:
     jax.config.update("jax_enable_x64", not getattr(args, "float32", False))
     try:
         return args.func(args)
-    except ValueError as e:  # validation errors name the field and its valid range
-        print(f"jaxcool {args.command}: error: {e}", file=sys.stderr)
+    except (ValueError, OSError) as e:  # bad input: the message names the field and its range
+        od = getattr(args, "outdir", None)
+        if od is not None:
+            od.discard_if_empty()
+        print(f"jaxcool {args.command}: error: {_one_line(e)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print(f"jaxcool {args.command}: interrupted", file=sys.stderr)

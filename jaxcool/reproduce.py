@@ -10,6 +10,8 @@ paper's sensor noise, seed 0.
 
 from __future__ import annotations
 
+import dataclasses
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -21,17 +23,38 @@ from . import _params
 from ._metrics import metrics, status
 from ._simulate import simulate
 from .io.files import write_json
+from .io.outdir import write_text
 from .io.plots_paper import plot_study
 from .setup import resolve
 
 STUDIES = ("fig3", "test1", "test2", "table3")
+#: Closed-loop runs per study (the progress bar's length).
+RUNS = {"fig3": 2, "test1": 1, "test2": 6, "table3": 6}
+
+
+@dataclasses.dataclass
+class Options:
+    """How the studies run: ``duration``/``settle`` [s] override every scenario's (a short
+    smoke run; the report then says so), ``solver``: a ``jaxcool.SOLVERS`` name; ``tick`` is
+    called after each run (the progress bar) with its label; ``notices`` collects moved
+    settling times."""
+
+    duration: float | None = None
+    settle: float | None = None
+    solver: str | None = None
+    tick: Any = None
+    notices: list[str] = dataclasses.field(default_factory=list)
 
 
 def run_case(plant: str, controller: str, scenario: str, params: Any = None, gains: Any = None,
-             seed: int = 0) -> dict[str, Any]:  # fmt: skip
+             seed: int = 0, opts: Options | None = None) -> dict[str, Any]:  # fmt: skip
     """One closed-loop run; returns the saved signals (every 0.5 s) and the metrics."""
+    opts = opts or Options()
+    sim = {"save_every": 100, **({"solver": opts.solver} if opts.solver else {})}
     st = resolve(plant, controller, "bench" if params is None else params, scenario,
-                 sim={"save_every": 100})  # fmt: skip
+                 duration=opts.duration, settle=opts.settle, sim=sim,
+                 names={"duration": "--duration"})  # fmt: skip
+    opts.notices += [n for n in st.notices if n not in opts.notices]
     s, g = st.scenario, st.gains if gains is None else gains
     t0 = time.perf_counter()
     tr = jax.block_until_ready(simulate(st.plant, st.controller, _params.cast(st.params, np.float64),
@@ -42,8 +65,16 @@ def run_case(plant: str, controller: str, scenario: str, params: Any = None, gai
         t=tr.t, T_e=tr.T_e, T_r=tr.T_r, T_ed=tr.T_ed, omega_p=tr.state.omega_p,
         omega_f=tr.state.omega_f, Q_in=tr.dist.Q_in, Q_o=tr.dist.Q_o, X_p=tr.command.X_p,
         X_f=tr.command.X_f).items()}  # fmt: skip
+    if opts.tick:
+        opts.tick(f"{controller} on {plant}, {scenario}")
     return {"label": f"{controller} on {plant}", "wall_s": wall, "metrics": m,
             "finite": bool(status(tr)["finite"]), "settle": s.settle, **sig}  # fmt: skip
+
+
+def _window(x: np.ndarray, mask: np.ndarray, how: str) -> float:
+    """max or mean of ``x[mask]``; NaN for a window the (shortened) run does not reach."""
+    v = x[mask]
+    return float("nan") if v.size == 0 else float(getattr(np, how)(v))
 
 
 def _fmt(x: float) -> str:
@@ -59,19 +90,20 @@ def _within(ours: float, paper: float, rel: float) -> str:
     return "within" if abs(d) <= rel else f"off by {100 * d:+.0f} %"
 
 
-def study_table3(out: Path) -> tuple[list[str], dict[str, Any]]:
+def study_table3(out: Path, opts: Options | None = None) -> tuple[list[str], dict[str, Any]]:
     """Fig. 5 / Table 3 on the hydraulic plant: backstepping (corrected), PID, PWM; and the
     published law with the printed gains, literally."""
     paper = {"backstepping": (0.7, 165.2), "pid": (1.2, 160.5), "pwm": (2.2, 127.9)}
-    runs = {name: run_case("hydraulic", name, "paper-test2") for name in paper}
+    runs = {name: run_case("hydraulic", name, "paper-test2", opts=opts) for name in paper}
     rows = []
     for name, (e, pw) in paper.items():
         m = runs[name]["metrics"]
         rows.append(f"| {name} | {e} | {_fmt(m['eta_ess_K'])} | {_upper(m['eta_ess_K'], e)} | "
                     f"{pw} | {_fmt(m['p_sys_W'])} | {_within(m['p_sys_W'], pw, 0.15)} |")
-    lit = run_case("paper", "backstepping-paper", "paper-test2", params=_params.paper_printed())
-    lit_b = run_case("paper", "backstepping-paper", "paper-test2")
-    lit_h = run_case("hydraulic", "backstepping-paper", "paper-test2")
+    lit = run_case("paper", "backstepping-paper", "paper-test2", params=_params.paper_printed(),
+                   opts=opts)  # fmt: skip
+    lit_b = run_case("paper", "backstepping-paper", "paper-test2", opts=opts)
+    lit_h = run_case("hydraulic", "backstepping-paper", "paper-test2", opts=opts)
     plot_study(runs, out / "fig5_table3.png", "paper-test2 (Fig. 5, Table 3), hydraulic plant")
     plot_study({"published law (printed gains)": lit_h,
                 "corrected backstepping": runs["backstepping"]},
@@ -121,17 +153,20 @@ def study_table3(out: Path) -> tuple[list[str], dict[str, Any]]:
     return lines, res
 
 
-def study_fig3(out: Path) -> tuple[list[str], dict[str, Any]]:
+def study_fig3(out: Path, opts: Options | None = None) -> tuple[list[str], dict[str, Any]]:
     """Sec. 5.1 / Fig. 3: the published law on the paper plant; the corrected one on the
     physical plant for comparison."""
-    runs = {"backstepping-paper on paper": run_case("paper", "backstepping-paper", "paper-fig3"),
-            "backstepping on hydraulic": run_case("hydraulic", "backstepping", "paper-fig3")}
+    runs = {"backstepping-paper on paper": run_case("paper", "backstepping-paper", "paper-fig3",
+                                                    opts=opts),
+            "backstepping on hydraulic": run_case("hydraulic", "backstepping", "paper-fig3",
+                                                  opts=opts)}  # fmt: skip
     plot_study(runs, out / "fig3.png", "paper-fig3 (Fig. 3)", disturbances=True)
     rows = []
     for name, r in runs.items():
         m, t = r["metrics"], r["t"]
-        wmax = r["omega_p"][t > 300.0].max()
-        spike = [r["T_r"][(t > a) & (t < a + 100)].max() - r["T_r"][(t > a - 50) & (t < a)].mean()
+        wmax = _window(r["omega_p"], t > 300.0, "max")
+        spike = [_window(r["T_r"], (t > a) & (t < a + 100), "max")
+                 - _window(r["T_r"], (t > a - 50) & (t < a), "mean")
                  for a in (1000.0, 1700.0)]  # fmt: skip
         rows.append(f"| {name} | {_fmt(m['eta_ess_K'])} ({_upper(m['eta_ess_K'], 0.5)}) | "
                     f"{wmax:.1f} | {spike[0]:+.2f} / {spike[1]:+.2f} | "
@@ -148,13 +183,13 @@ def study_fig3(out: Path) -> tuple[list[str], dict[str, Any]]:
     return lines, {k: {"metrics": v["metrics"], "finite": v["finite"]} for k, v in runs.items()}
 
 
-def study_test1(out: Path) -> tuple[list[str], dict[str, Any]]:
+def study_test1(out: Path, opts: Options | None = None) -> tuple[list[str], dict[str, Any]]:
     """Sec. 5.2 / Fig. 4 on the hydraulic plant with the corrected backstepping."""
-    r = run_case("hydraulic", "backstepping", "paper-test1")
+    r = run_case("hydraulic", "backstepping", "paper-test1", opts=opts)
     plot_study({"backstepping": r}, out / "fig4.png", "paper-test1 (Fig. 4)", disturbances=True)
     m, t = r["metrics"], r["t"]
-    f1 = r["omega_f"][(t > 1000) & (t < 1500)].mean()
-    f2 = r["omega_f"][(t > 2000) & (t < 3000)].mean()
+    f1 = _window(r["omega_f"], (t > 1000) & (t < 1500), "mean")
+    f2 = _window(r["omega_f"], (t > 2000) & (t < 3000), "mean")
     lines = [
         "## Sec. 5.2 / Fig. 4: experiment one", "",
         "Scenario `paper-test1` (Q_in 8 -> 12 kW at 1500 s, 4 kW ram air until 3000 s, "
@@ -169,27 +204,56 @@ def study_test1(out: Path) -> tuple[list[str], dict[str, Any]]:
     return lines, {"backstepping": {"metrics": m, "finite": r["finite"]}}
 
 
-def reproduce(which: str, out: Path) -> dict[str, Any]:
-    """Run the named study (or ``all``); write report.md, results.json and figures to ``out``."""
+def check_study(which: str) -> tuple[str, ...]:
+    """The studies ``which`` names; ``ValueError`` listing the valid ones."""
     if which not in (*STUDIES, "all"):
-        raise ValueError(f"unknown study '{which}'; valid: {', '.join(STUDIES)}, all")
-    names = ("fig3", "test1", "table3") if which == "all" else (which,)
+        raise ValueError(f"study '{which}': unknown; valid: {', '.join(STUDIES)}, all")
+    return ("fig3", "test1", "table3") if which == "all" else (which,)
+
+
+def reproduce(which: str, out: Path, duration: float | None = None, settle: float | None = None,
+              solver: str | None = None, progress: bool = False) -> dict[str, Any]:  # fmt: skip
+    """Run the named study (or ``all``); write report.md, results.json and figures to ``out``.
+    ``duration``, ``settle`` [s]: override every scenario's (a smoke run: the paper's figures
+    need the full horizons); ``solver``: the integrator; ``progress``: a bar over the runs."""
+    names = check_study(which)
     funcs = {"fig3": study_fig3, "test1": study_test1, "test2": study_table3,
              "table3": study_table3}  # fmt: skip
+    from tqdm import tqdm  # deferred: the bar only
+
+    bar = tqdm(total=sum(RUNS[n] for n in names), desc="reproduce", unit="run", file=sys.stderr,
+               disable=not progress, dynamic_ncols=True)  # fmt: skip
+
+    def tick(label: str) -> None:
+        bar.set_postfix_str(label, refresh=False)
+        bar.update(1)
+
+    opts = Options(duration=duration, settle=settle, solver=solver, tick=tick)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     report: list[str] = []
     results: dict[str, Any] = {}
-    for n in names:
-        lines, res = funcs[n](out)
-        report += lines
-        results[n] = res
+    try:
+        for n in names:
+            bar.set_description_str(f"reproduce {n}")
+            lines, res = funcs[n](out, opts)
+            report += lines
+            results[n] = res
+    finally:
+        bar.close()
     wall = time.perf_counter() - t0
+    flags = "".join(f" --{k} {v:g}" for k, v in (("duration", duration), ("settle", settle))
+                    if v is not None) + (f" --solver {solver}" if solver else "")  # fmt: skip
     head = ["# jaxcool: the paper reproduced", "",
-            f"Generated by `jaxcool reproduce {which} --out {out}` in {wall:.0f} s. Gains are "
-            "each controller's documented defaults, not tuned. Parameter set `bench` "
+            f"Generated by `jaxcool reproduce {which}{flags} --out {out}` in {wall:.0f} s. Gains "
+            "are each controller's documented defaults, not tuned. Parameter set `bench` "
             "(`docs/parameters.md`) unless stated.", ""]  # fmt: skip
-    (out / "report.md").write_text("\n".join(head + report) + "\n")
+    if duration is not None or settle is not None:
+        head += ["**A shortened run** (smoke test): the paper's figures and verdicts need the "
+                 "full horizons; the comparisons below do not hold for it.", "",
+                 *[f"- {n}" for n in opts.notices], ""]  # fmt: skip
+    results["notices"] = list(opts.notices)
+    write_text(out / "report.md", "\n".join(head + report) + "\n")
     results["wall_s"] = wall
     write_json(out / "results.json", results)
     return results

@@ -85,8 +85,16 @@ def load_params(spec: Any = "bench", overrides: Mapping[str, float] | None = Non
     then dotted-path ``overrides``."""
     check_choice("load", load, LOAD_MODELS)
     if isinstance(spec, str) and spec.endswith(".toml"):
-        data = read_toml(resolve_path(spec, source))
-        params = with_overrides(get_params(data.pop("base", "bench")), data)
+        path = resolve_path(spec, source)
+        data = read_toml(path)
+        if not data:
+            raise ValueError(f"'{path}': the parameter file is empty; give base = \"bench\" "
+                             "(or \"paper-printed\") and the tables to change, e.g. [pump] J = 1e-4")  # fmt: skip
+        try:
+            base = data.pop("base", "bench")
+            params = with_overrides(get_params(base), data)
+        except ValueError as e:
+            raise ValueError(f"'{path}': {e}") from None
     elif isinstance(spec, str):
         params = get_params(spec)
     else:
@@ -159,6 +167,17 @@ def check_compatible(plant: Plant, controller: Controller, name: str = "controll
         )
 
 
+def check_gain_sign(controller: Controller, key: str, value: float, name: str) -> None:
+    """Refuse a gain the law needs positive (``Controller.positive_gains``) that is <= 0, or
+    one it needs non-negative that is < 0."""
+    if key in controller.positive_gains and not value > 0:
+        raise ValueError(f"{name} = {value!r}: must be > 0 for controller '{controller.name}' "
+                         "(its law needs this gain positive: docs/controllers.md)")  # fmt: skip
+    if key in controller.nonnegative_gains and not value >= 0:
+        raise ValueError(f"{name} = {value!r}: must be >= 0 for controller '{controller.name}' "
+                         "(a negative value is positive feedback: docs/controllers.md)")  # fmt: skip
+
+
 def resolve_gains(controller: Controller, overrides: Mapping[str, float] | None = None,
                   name: str = "gain") -> Any:  # fmt: skip
     """The controller's default gains with ``overrides`` (finite numbers, known names)."""
@@ -171,6 +190,7 @@ def resolve_gains(controller: Controller, overrides: Mapping[str, float] | None 
             raise ValueError(f"{name} '{k}': unknown gain for controller '{controller.name}'; "
                              f"valid: {', '.join(names)}")  # fmt: skip
         check_number(f"{name} '{k}'", v, error=ValueError)
+        check_gain_sign(controller, k, v, f"{name} {k}")
     return dataclasses.replace(gains, **{k: float(v) for k, v in overrides.items()})
 
 

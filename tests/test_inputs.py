@@ -157,7 +157,7 @@ def test_cli_simulate_writes_results(tmp_path, capsys):
 
 def test_cli_reproduce_rejects_unknown_study(capsys, tmp_path):
     assert main(["reproduce", "fig9", "--out", str(tmp_path)]) == 2
-    assert "unknown study 'fig9'" in capsys.readouterr().err
+    assert "study 'fig9': unknown" in capsys.readouterr().err
 
 
 def test_profile_interp_equals_jnp_interp():

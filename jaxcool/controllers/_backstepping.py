@@ -84,6 +84,10 @@ class Backstepping(Controller):
     """Paper's thermal layer + speed loops through the load pressure (physically valid)."""
 
     name: ClassVar[str] = "backstepping"
+    #: docs/backstepping-design.md: K_e, K_r weight the thermal Lyapunov terms and the speed /
+    #: pressure dampings make V_m decrease; the integral gains may be 0 (the stateless law).
+    positive_gains: ClassVar[tuple[str, ...]] = ("K_e", "K_r", "K_p", "K_f", "K_Pp", "K_Pf")
+    nonnegative_gains: ClassVar[tuple[str, ...]] = ("K_Ip", "K_If", "K_IPp", "K_IPf")
     T_vro: float = 317.0  # [K]
     delta1: float = 0.5  # floor of T_e - T_r [K]
     delta2: float = 2.0  # floor of T_e - T_inf [K]

@@ -369,6 +369,8 @@ class BacksteppingPaper(Controller):
     """
 
     name: ClassVar[str] = "backstepping-paper"
+    #: Table 1: the four gains weight the Lyapunov function; each must be > 0 (Theorem 1).
+    positive_gains: ClassVar[tuple[str, ...]] = ("K_e", "K_r", "K_p", "K_f")
 
     T_vro: float = 317.0
     delta1: float = 0.5

@@ -31,6 +31,11 @@ class Controller(abc.ABC):
     #: True for laws built for the valve-controlled motors only (refused on the ``paper``
     #: plant, whose fictitious spool input acts with the opposite sign: docs/model.md).
     physical_plants_only: ClassVar[bool] = False
+    #: Gains the law needs strictly positive (a Lyapunov weight or a damping: a negative or
+    #: zero value turns the loop into positive feedback or removes its stability margin).
+    positive_gains: ClassVar[tuple[str, ...]] = ()
+    #: Gains that may be zero (the term is switched off) but never negative.
+    nonnegative_gains: ClassVar[tuple[str, ...]] = ()
 
     @abc.abstractmethod
     def default_gains(self) -> Any:

@@ -77,6 +77,9 @@ class PID(Controller):
     """Table 3 case 2: PID on T_e - T_ed driving the fan valve; pump held at 62.8 rad/s."""
 
     name: ClassVar[str] = "pid"
+    #: e = T_e - T_ed opens the fan valve when hot (docs/controllers.md §2): a negative gain
+    #: is positive feedback; a zero one switches its term off.
+    nonnegative_gains: ClassVar[tuple[str, ...]] = ("K_P", "K_I", "K_D")
     #: The paper plant's spool input acts with the opposite sign (see the module docstring).
     physical_plants_only: ClassVar[bool] = True
     omega_pump: float = 62.8  # [rad/s]
@@ -111,6 +114,9 @@ class PWM(PID):
     """Table 3 case 3: 1 Hz on/off fan valve, duty from a PID; pump held at 62.8 rad/s."""
 
     name: ClassVar[str] = "pwm"
+    #: e = T_e - T_ed opens the fan valve when hot (docs/controllers.md §2): a negative gain
+    #: is positive feedback; a zero one switches its term off.
+    nonnegative_gains: ClassVar[tuple[str, ...]] = ("K_P", "K_I", "K_D")
     period: float = 1.0  # PWM period [s]
 
     def default_gains(self) -> PIDGains:

@@ -11,6 +11,8 @@ from typing import Any
 import jax
 import numpy as np
 
+from .outdir import atomic_write, write_text
+
 
 def to_python(tree: Any) -> Any:
     """JAX/NumPy leaves -> plain Python numbers/lists (JSON-safe; NaN/inf become None)."""
@@ -32,7 +34,18 @@ def to_python(tree: Any) -> Any:
 
 
 def write_json(path: Path, data: Any) -> None:
-    path.write_text(json.dumps(to_python(data), indent=2, sort_keys=False) + "\n")
+    """``data`` as JSON (NaN/inf as null), atomically."""
+    write_text(path, json.dumps(to_python(data), indent=2, sort_keys=False) + "\n")
+
+
+def write_toml(path: Path, data: dict[str, Any]) -> None:
+    """``data`` as TOML (``dumps_toml``), atomically."""
+    write_text(path, dumps_toml(to_python(data)))
+
+
+def save_png(fig: Any, path: Path, dpi: int = 110) -> Path:
+    """A matplotlib figure to ``path`` as PNG, atomically."""
+    return atomic_write(path, lambda t: fig.savefig(t, dpi=dpi, format="png"))
 
 
 def _toml_value(v: Any) -> str:
@@ -82,9 +95,14 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     if not p.is_file():
         raise ValueError(f"file not found: '{p}'")
     try:
-        return tomllib.loads(p.read_text())
+        return tomllib.loads(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as e:
+        raise ValueError(f"'{p}' is not a TOML text file (not UTF-8: byte {e.object[e.start]:#04x} "
+                         f"at offset {e.start})") from None
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"'{p}' is not valid TOML: {e}") from None
+    except OSError as e:
+        raise ValueError(f"'{p}' cannot be read ({e.strerror or e})") from None
 
 
 def trajectory_arrays(traj: Any) -> dict[str, np.ndarray]:

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from .files import write_json
+from .outdir import atomic_write
 from .plots_tuning import plot_front
 
 
@@ -15,9 +16,13 @@ def write_front(rows: list[dict[str, Any]], out: Path, scenario: str) -> None:
     fields: list[str] = []
     for r in rows:
         fields += [k for k in r if k not in fields]
-    with open(out / "front.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields)
-        w.writeheader()
-        w.writerows(rows)
+
+    def w(p: Path) -> None:
+        with open(p, "w", newline="") as f:
+            wr = csv.DictWriter(f, fieldnames=fields)
+            wr.writeheader()
+            wr.writerows(rows)
+
+    atomic_write(out / "front.csv", w)
     write_json(out / "front.json", rows)
     plot_front(rows, out / "front.png", scenario)

@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .plots import save_figure  # noqa: E402
+from .plots import legend_outside, save_figure  # noqa: E402
 
 _LABELS = {"eta_ess_K": r"$|\eta_{ess}|$ [K]", "rms_error_settled_K": "settled RMS error [K]",
            "p_sys_W": "$P_{sys}$ [W]"}  # fmt: skip
@@ -35,7 +35,9 @@ def plot_sweep(result: Any, summary: dict[str, Any], env: dict[str, Any], out: P
             s = summary[name]
             for key, style in (("p50", "-"), ("p95", "--"), ("worst", ":")):
                 ax.axvline(s[key], color="k", ls=style, lw=1, label=f"{key} {s[key]:.3g}")
-            ax.legend(fontsize=8)
+            # above the bars, outside the data
+            ax.legend(fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=3,
+                      frameon=False, handlelength=1.5)  # fmt: skip
         ax.set_xlabel(label)
     axes[0].set_ylabel("samples")
     save_figure(fig, out, "histograms.png", title + note, paths)
@@ -50,7 +52,7 @@ def plot_sweep(result: Any, summary: dict[str, Any], env: dict[str, Any], out: P
     ax.plot(t, env["T_ed_K"], "k--", lw=1, label="$T_{ed}$ (nominal)")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("$T_e$ [K]")
-    ax.legend(fontsize=8, ncol=3)
+    legend_outside(ax)
     save_figure(fig, out, "envelope.png", title + note, paths)
 
     rho = summary["spearman_eta_ess"]

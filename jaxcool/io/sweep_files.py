@@ -9,7 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from .files import dumps_toml, to_python, write_json
+from .files import write_json, write_toml
+from .outdir import atomic_write, write_npz
 
 
 def _csv_cell(v: Any) -> str:
@@ -29,9 +30,27 @@ def write_sweep_files(result: Any, summary: dict[str, Any], env: dict[str, Any],
     ``envelope.npz``: ``env`` and the decimated T_e of every sample (``T_e_K``, NaN rows for
     failed ones). ``config.toml``: ``config`` if given. PNG plots unless ``plots`` is false."""
     out.mkdir(parents=True, exist_ok=True)
+    atomic_write(out / "samples.csv", lambda p: _write_samples(p, result))
+    write_json(out / "summary.json", summary)
+    T_e = np.where(result.failed[:, None], np.nan, result.T_e)
+    write_npz(out / "envelope.npz", T_e_K=T_e, index=result.index,
+              **{k: np.asarray(v) for k, v in env.items()})  # fmt: skip
+    if config is not None:
+        write_toml(out / "config.toml", config)
+    if plots:
+        from .plots_sweep import plot_sweep  # deferred: matplotlib loads only to draw
+
+        title = (
+            f"{result.info.get('scenario', '')} | {result.info.get('plant', '')} | "
+            f"{result.info.get('controller', '')} | N = {result.index.size}"
+        )
+        plot_sweep(result, summary, env, out, title)
+
+
+def _write_samples(path: Path, result: Any) -> None:
     metric_names = list(result.metrics)
     status_names = list(result.status)
-    with open(out / "samples.csv", "w", newline="") as f:
+    with open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["index", *result.values, "noise_scale", *metric_names, *status_names,
                     "failed"])  # fmt: skip
@@ -42,17 +61,3 @@ def write_sweep_files(result: Any, summary: dict[str, Any], env: dict[str, Any],
                         *(_csv_cell(result.metrics[k][r]) for k in metric_names),
                         *(_csv_cell(result.status[k][r]) for k in status_names),
                         _csv_cell(result.failed[r])])  # fmt: skip
-    write_json(out / "summary.json", summary)
-    T_e = np.where(result.failed[:, None], np.nan, result.T_e)
-    np.savez_compressed(out / "envelope.npz", T_e_K=T_e, index=result.index,
-                        **{k: np.asarray(v) for k, v in env.items()})  # fmt: skip
-    if config is not None:
-        (out / "config.toml").write_text(dumps_toml(to_python(config)))
-    if plots:
-        from .plots_sweep import plot_sweep  # deferred: matplotlib loads only to draw
-
-        title = (
-            f"{result.info.get('scenario', '')} | {result.info.get('plant', '')} | "
-            f"{result.info.get('controller', '')} | N = {result.index.size}"
-        )
-        plot_sweep(result, summary, env, out, title)

@@ -10,19 +10,14 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .outdir import atomic_write
+
 CHECKPOINT_DIR = "checkpoint"
-
-
-def _atomic_write(path: Path, write: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    write(tmp)
-    os.replace(tmp, path)
 
 
 def save_checkpoint(out: Path, arrays: dict[str, Any], record: dict[str, Any],
@@ -35,9 +30,9 @@ def save_checkpoint(out: Path, arrays: dict[str, Any], record: dict[str, Any],
         with open(p, "wb") as f:
             np.savez(f, **arrays)
 
-    _atomic_write(d / "state.npz", npz)
+    atomic_write(d / "state.npz", npz)
     # json writes floats with repr, which reads back bit-exactly.
-    _atomic_write(d / "record.json",
+    atomic_write(d / "record.json",
                   lambda p: p.write_text(json.dumps({"config": config, "record": record})))
 
 
@@ -63,4 +58,4 @@ def write_history(path: Path, rows: list[dict[str, Any]]) -> None:
             wr.writeheader()
             wr.writerows(rows)
 
-    _atomic_write(path, w)
+    atomic_write(path, w)

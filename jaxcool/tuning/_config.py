@@ -21,6 +21,7 @@ fields are errors (a typo must not silently fall back to a default).
 from __future__ import annotations
 
 import dataclasses
+import inspect
 from pathlib import Path
 from typing import Any
 
@@ -190,15 +191,18 @@ def parse_config(data: dict[str, Any], source: str = "") -> TuneConfig:
 
     def gain_table(tab: Table) -> dict[str, float]:
         check_keys(where(source, tab.path), tab.data, names)
-        return {k: tab.number(k, lo=0.0, lo_open=k in tune) for k in tab.data}
+        pos = CONTROLLERS[kw["controller"]].positive_gains
+        # a tuned gain lives in log space, and the law needs some positive (Controller)
+        return {k: tab.number(k, lo=0.0, lo_open=k in tune or k in pos) for k in tab.data}
 
     kw["initial"] = gain_table(gains.table("initial"))
     kw["starts"] = tuple(gain_table(t) for t in gains.tables("starts"))
 
     opt = top.table("optimizer", _ALLOWED["optimizer"])
     name = opt.string("name", "adam")
-    if not callable(getattr(optax, name, None)):
-        raise opt.fail("name", f" = {name!r}: is not an optax optimiser (e.g. adam, adamw, sgd, "
+    fn = getattr(optax, name, None)
+    if not callable(fn) or "learning_rate" not in inspect.signature(fn).parameters:
+        raise opt.fail("name", f" = {name!r}: is not an optax optimiser taking a learning_rate (e.g. adam, adamw, sgd, "
                                "lion, rmsprop, adabelief)")  # fmt: skip
     kw["optimizer"] = name
     kw["learning_rate"] = opt.number("learning_rate", 0.1, lo=0.0, hi=10.0, lo_open=True)

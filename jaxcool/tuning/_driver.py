@@ -8,6 +8,7 @@ uninterrupted one. Files are written by ``jaxcool.io``; this module decides what
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from collections.abc import Callable
@@ -19,7 +20,8 @@ import numpy as np
 
 from .._params import flatten_dict
 from .._simulate import hydraulic_power
-from ..io.files import dumps_toml, to_python, write_json
+from .._validate import check_number
+from ..io.files import to_python, write_json, write_toml
 from ..io.tuning_files import CHECKPOINT_DIR, load_checkpoint, save_checkpoint, write_history
 from ..setup import scenario_params
 from ._config import TuneConfig
@@ -51,6 +53,27 @@ def _check_same_config(out: Path, saved: dict[str, Any], config: dict[str, Any])
                          "use the same config or a new --out")  # fmt: skip
 
 
+def override(cfg: TuneConfig, iterations: int | None = None, duration: float | None = None,
+             settle: float | None = None) -> TuneConfig:  # fmt: skip
+    """``cfg`` with the command line's ``--iterations``, ``--duration`` and ``--settle`` (every
+    scenario); ``ValueError`` naming the flag for a bad value."""
+    if iterations is not None:
+        check_number("--iterations", iterations, lo=1, integer=True, error=ValueError)
+        cfg = dataclasses.replace(cfg, iterations=iterations)
+    if duration is not None:
+        check_number("--duration", duration, lo=0.0, lo_open=True, error=ValueError)
+    if settle is not None:
+        check_number("--settle", settle, lo=0.0, error=ValueError)
+        if duration is not None and settle >= duration:
+            raise ValueError(f"--settle {settle:g}: must be below --duration {duration:g}")
+    if duration is not None or settle is not None:
+        cfg = dataclasses.replace(cfg, scenarios=tuple(
+            dataclasses.replace(s, duration=s.duration if duration is None else float(duration),
+                                settle=s.settle if settle is None else float(settle))
+            for s in cfg.scenarios))  # fmt: skip
+    return cfg
+
+
 def run_tune(cfg: TuneConfig, out: Path, resume: bool = False, progress: bool = True,
              lambdas: tuple[float, ...] | None = None, stop_after: int | None = None,
              plots: bool = True, robust: RobustSpec | None = None,
@@ -58,8 +81,8 @@ def run_tune(cfg: TuneConfig, out: Path, resume: bool = False, progress: bool = 
     """Run (or resume) the tuning of ``cfg`` into ``out``; returns the summary (also written
     to ``best_gains.json``). ``stop_after``: stop once this many steps are done (tests);
     ``notify``: where the setup's notices and rejected-step messages go."""
+    setup = build(cfg, lambdas=lambdas, robust=robust)  # a bad config fails before any file
     out.mkdir(parents=True, exist_ok=True)
-    setup = build(cfg, lambdas=lambdas, robust=robust)
     for note in setup.notices:
         notify(f"note: {note}")
     config = to_python(cfg.to_dict())
@@ -67,21 +90,22 @@ def run_tune(cfg: TuneConfig, out: Path, resume: bool = False, progress: bool = 
         config["pareto"] = {"lambdas": list(lambdas)}
     if robust is not None:
         config["robust"] = to_python(robust_to_dict(robust))
-    (out / "config.toml").write_text(dumps_toml(config))
     state = initial_state(setup)
     record = new_record(setup)
-    if resume:
+    if resume:  # before any file is written: a refused resume leaves the folder as it was
         arrays, saved, record = load_checkpoint(out)
         _check_same_config(out, saved, config)
         state = state_from_arrays(state, arrays)
+    write_toml(out / "config.toml", config)
     done = int(state.iteration)
     total = cfg.iterations
     bar = None
     if progress:
         from tqdm import tqdm  # deferred: only a run with a progress bar needs it
 
-        bar = tqdm(total=total, initial=done, desc="tune", unit="it", file=sys.stderr,
-                   dynamic_ncols=True)  # fmt: skip
+        # the first step compiles the jitted step (tens of seconds): say so
+        bar = tqdm(total=total, initial=done, desc="tune (compiling the step)", unit="it",
+                   file=sys.stderr, dynamic_ncols=True)  # fmt: skip
 
     def save(st: Any) -> None:
         save_checkpoint(out, state_to_arrays(st), record, config)
@@ -97,6 +121,7 @@ def run_tune(cfg: TuneConfig, out: Path, resume: bool = False, progress: bool = 
         if bar:
             bar.set_postfix(J=f"{best['J']:.4g}", eta_ess=f"{best['eta_ess_K']:.3f}K",
                             P_sys=f"{best['p_sys_W']:.1f}W", grad=f"{best['grad_norm']:.2g}")  # fmt: skip
+            bar.set_description_str("tune", refresh=False)
             bar.update(1)
         it = int(st.iteration)
         if it % cfg.checkpoint_every == 0 or it == total:
@@ -122,19 +147,46 @@ def run_tune(cfg: TuneConfig, out: Path, resume: bool = False, progress: bool = 
     save(state)
     if int(state.iteration) < total:
         return {"stopped_at": int(state.iteration)}
-    return finish(setup, state, record, out, plots=plots)
+    return finish(setup, state, record, out, plots=plots, progress=progress)
 
 
-def finish(setup: Setup, state: Any, record: dict[str, Any], out: Path, plots: bool = True
-           ) -> dict[str, Any]:  # fmt: skip
+def _phases(progress: bool, total: int) -> Any:
+    """A bar over the phases after the last step (each compiles or draws for seconds)."""
+    from tqdm import tqdm  # deferred: only a run with a progress bar needs it
+
+    return tqdm(total=total, desc="finish", unit="phase", file=sys.stderr, disable=not progress,
+                dynamic_ncols=True, leave=False)  # fmt: skip
+
+
+def _default_theta(setup: Setup) -> np.ndarray | None:
+    """The controller's default values of the tuned gains, one row per run; None when one is
+    not > 0 (it has no log)."""
+    g = setup.problem.controller.default_gains()
+    vals = np.array([float(getattr(g, n)) for n in setup.problem.tune])
+    if not np.all(vals > 0):
+        return None
+    return np.tile(np.log(vals), (len(setup.runs), 1)).astype(np.asarray(setup.theta0).dtype)
+
+
+def finish(setup: Setup, state: Any, record: dict[str, Any], out: Path, plots: bool = True,
+           progress: bool = False) -> dict[str, Any]:  # fmt: skip
     """Pick each run's gains (its best evaluated point or its final point, whichever has the
-    lower cost on a fixed evaluation key), write best_gains.json and plots."""
+    lower cost on a fixed evaluation key), write best_gains.json and plots. The summary also
+    holds the controller's default gains on the same key (``default``), so a user sees what
+    tuning gained over the defaults, not only over the start it began from."""
     eval_key = jax.random.PRNGKey(setup.cfg.seed + 10_000)
     final = np.asarray(state.theta)
     best = np.asarray(record["best_theta"])
+    bar = _phases(progress, 4 if plots else 3)
+    bar.set_description_str("finish: evaluating the start, final and best gains")
     J_init, aux_init = final_evaluation(setup, setup.theta0, eval_key)
     J_fin, aux_fin = final_evaluation(setup, final, eval_key)
     J_best, aux_best = final_evaluation(setup, best, eval_key)
+    bar.update(1)
+    bar.set_description_str("finish: evaluating the default gains")
+    th_def = _default_theta(setup)
+    J_def, aux_def = (None, None) if th_def is None else final_evaluation(setup, th_def, eval_key)
+    bar.update(1)
     runs = []
     thetas = []
     for r, run in enumerate(setup.runs):
@@ -150,6 +202,7 @@ def finish(setup: Setup, state: Any, record: dict[str, Any], out: Path, plots: b
             "rejected_steps": record["rejected"][r],
         })  # fmt: skip
     i_best = int(np.argmin([r["J"] for r in runs]))
+    start = runs[i_best]["start"]
     cfg = setup.cfg
     summary = {
         "controller": cfg.controller, "plant": cfg.plant,
@@ -158,11 +211,18 @@ def finish(setup: Setup, state: Any, record: dict[str, Any], out: Path, plots: b
         "gains": runs[i_best]["gains"], "J": runs[i_best]["J"],
         "J_initial": runs[i_best]["J_initial"], "metrics": runs[i_best]["metrics"],
         "initial_metrics": runs[i_best]["initial_metrics"], "runs": runs,
+        "lambda": runs[i_best]["lambda"],
+        "start_label": "gains.initial" if start == 0 else f"gains.starts[{start - 1}]",
+        "default": None if J_def is None else {
+            "J": float(J_def[i_best]), "metrics": scenario_metrics(setup, aux_def, i_best),
+            "gains": setup.gains_dict(th_def[i_best])},
         "evaluation": f"noise key PRNGKey({cfg.seed + 10_000}), "
                       f"{cfg.noise_keys} realisation(s), noise {'on' if cfg.noise else 'off'}",
     }  # fmt: skip
     write_json(out / "best_gains.json", summary)
+    bar.update(1)
     if plots:
+        bar.set_description_str("finish: trajectories and plots")
         # deferred: matplotlib loads only when plots are drawn
         from ..io.plots_tuning import plot_cost_history, plot_tuned_vs_initial
 
@@ -173,6 +233,8 @@ def finish(setup: Setup, state: Any, record: dict[str, Any], out: Path, plots: b
                   "tuned": _curves(setup, tuned, eval_key)}  # fmt: skip
         plot_tuned_vs_initial(curves, [float(sc.settle) for sc in setup.data.scenarios],
                               list(setup.scenario_names), out / "tuned_vs_initial.png")  # fmt: skip
+        bar.update(1)
+    bar.close()
     return summary
 
 
@@ -194,5 +256,20 @@ def run_robust(cfg: TuneConfig, risk_path: str | Path, out: Path, resume: bool =
     out.mkdir(parents=True, exist_ok=True)
     d = robust_to_dict(rs)
     unc = d.pop("uncertainty")
-    (out / "risk.toml").write_text(dumps_toml(to_python({"risk": d, "uncertainty": unc})))
-    return run_tune(cfg, out, resume=resume, progress=progress, robust=rs)
+    write_toml(out / "risk.toml", {"risk": d, "uncertainty": unc})
+    summary = run_tune(cfg, out, resume=resume, progress=progress, robust=rs)
+    if "J" in summary:
+        summary["robust"] = {"measure": rs.measure, "samples": rs.samples,
+                             "measure_text": risk_text(rs)}  # fmt: skip
+        write_json(out / "best_gains.json", summary)
+    return summary
+
+
+def risk_text(rs: RobustSpec) -> str:
+    """The risk measure in words, e.g. ``CVaR_0.9 of the cost``."""
+    if rs.measure == "cvar":
+        return f"CVaR at alpha = {rs.alpha:g} (mean of the worst {100 * (1 - rs.alpha):.0f} %) of the cost"
+    if rs.measure in ("mean_std", "mean+std", "mean_plus_std"):
+        return f"mean + {rs.k:g} std of the cost"
+    return f"{rs.measure} of the cost"
+

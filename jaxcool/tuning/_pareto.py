@@ -16,7 +16,7 @@ from .._validate import Table, resolve_path
 from ..io.files import read_toml
 from ..io.pareto_files import write_front
 from ._config import TuneConfig, load_config
-from ._driver import run_tune
+from ._driver import override, run_tune
 
 #: Table 3 of the paper (test two): |eta_ess| [K], P_sys [W].
 TABLE3 = {"backstepping": (0.7, 165.2), "pid": (1.2, 160.5), "pwm": (2.2, 127.9)}
@@ -47,13 +47,16 @@ def load_pareto_config(path: str | Path) -> ParetoConfig:
     return ParetoConfig(tuple(tune_cfgs), lams, str(path))
 
 
-def run_pareto(path: str | Path, out: Path, resume: bool = False, progress: bool = True
-               ) -> list[dict[str, Any]]:  # fmt: skip
-    """Tune every config for every lambda; returns the front rows (also front.csv)."""
+def run_pareto(path: str | Path, out: Path, resume: bool = False, progress: bool = True,
+               iterations: int | None = None, duration: float | None = None,
+               settle: float | None = None) -> list[dict[str, Any]]:  # fmt: skip
+    """Tune every config for every lambda; returns the front rows (also front.csv).
+    ``iterations``, ``duration``, ``settle``: override every config's (``override``)."""
     spec = load_pareto_config(path)
+    configs = [override(c, iterations, duration, settle) for c in spec.configs]
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    for cfg in spec.configs:
+    for cfg in configs:
         summary = run_tune(cfg, out / cfg.controller, resume=resume, progress=progress,
                            lambdas=spec.lambdas)  # fmt: skip
         scen = cfg.scenarios[0].name

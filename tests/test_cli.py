@@ -1,0 +1,178 @@
+"""The CLI's contract: every user error exits 2 with one line on stderr and no traceback, the
+output-folder policy holds for every command, and the summaries say what they measure."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from jaxcool._summaries import sweep_lines, sweep_warning, tune_lines, verdict
+from jaxcool.cli import build_parser, main
+
+ROOT = Path(__file__).resolve().parents[1]
+TUNE = str(ROOT / "tuning/paper-test2-backstepping.toml")
+PARETO = str(ROOT / "tuning/pareto-paper-test2.toml")
+
+
+@pytest.fixture(scope="module")
+def bad(tmp_path_factory):
+    d = tmp_path_factory.mktemp("bad")
+    (d / "bin.toml").write_bytes(b"\xc0\xc1\x00")
+    (d / "empty.toml").write_text("")
+    (d / "heavy.toml").write_text('[pump]\nJ = "heavy"\n')
+    (d / "pump3.toml").write_text("pump = 3\n")
+    (d / "afile").write_text("x")
+    chain = (ROOT / "tuning/paper-test2-backstepping.toml").read_text()
+    (d / "chain.toml").write_text(chain.replace('name = "adam"', 'name = "chain"'))
+    return d
+
+
+# (argv, words the one line must contain); {d}: the fixture folder
+BAD = [
+    (["simulate", "--params", "{d}/bin.toml"], ["bin.toml", "UTF-8"]),
+    (["simulate", "--params", "{d}/empty.toml"], ["empty.toml", "empty"]),
+    (["simulate", "--params", "{d}/heavy.toml"], ["heavy.toml", "pump.J", "heavy"]),
+    (["simulate", "--params", "{d}/pump3.toml"], ["pump3.toml", "'pump'", "table"]),
+    (["simulate", "--set", "=3"], ["--set", "empty"]),
+    (["simulate", "--set", "pump.Jx=1"], ["pump.Jx", "pump.J"]),
+    (["simulate", "--gain", "K_e=-1"], ["K_e", "> 0"]),
+    (["simulate", "--gain", "K_e=0"], ["K_e", "> 0"]),
+    (["simulate", "--gain", "K_e=nan"], ["K_e"]),
+    (["simulate", "--controller", "pid", "--gain", "K_P=-0.1"], ["K_P", ">= 0"]),
+    (["simulate", "--solver", "nope"], ["--solver", "rk4"]),
+    (["simulate", "--duration", "0"], ["--duration", "> 0"]),
+    (["simulate", "--duration", "5", "--settle", "10"], ["--settle", "below"]),
+    (["simulate", "--out", "{d}/afile"], ["afile", "not a folder"]),
+    (["simulate", "--out", "/proc/jaxcool-x"], ["/proc/jaxcool-x", "cannot create"]),
+    (["simulate", "--seed", "abc"], ["--seed", "abc"]),
+    (["tune", "--config", "{d}/nope.toml"], ["nope.toml", "not found"]),
+    (["tune", "--config", TUNE, "--iterations", "0"], ["--iterations", ">= 1"]),
+    (["tune", "--config", TUNE, "--duration", "-1"], ["--duration", "> 0"]),
+    (["tune", "--config", TUNE, "--out", "{d}/afile"], ["afile", "not a folder"]),
+    (["tune", "--config", TUNE, "--out", "/proc/jaxcool-x"], ["cannot create"]),
+    (["tune", "--config", "{d}/chain.toml", "--out", "{d}/chain-out"], ["optimizer.name"]),
+    (["tune", "--config", TUNE, "--resume", "--out", "{d}/none"], ["--resume", "checkpoint"]),
+    (["pareto", "--config", PARETO, "--iterations", "0"], ["--iterations"]),
+    (["pareto", "--config", PARETO, "--out", "/proc/jaxcool-x"], ["cannot create"]),
+    (["sweep", "--n", "0"], ["--n", ">= 1"]),
+    (["sweep", "--n", "4", "--out", "{d}/afile"], ["afile", "not a folder"]),
+    (["sweep", "--n", "4", "--out", "/proc/jaxcool-x"], ["cannot create"]),
+    (["sweep", "--n", "4", "--solver", "nope"], ["--solver"]),
+    (["reproduce", "nope"], ["nope", "fig3"]),
+    (["reproduce", "test1", "--out", "/proc/jaxcool-x"], ["cannot create"]),
+    (["reproduce", "test1", "--solver", "nope"], ["--solver"]),
+]
+
+
+@pytest.mark.parametrize("argv,words", BAD, ids=[" ".join(a[:3]) for a, _ in BAD])
+def test_bad_input_exits_2_with_one_line(argv, words, bad, capsys):
+    argv = [a.format(d=bad) for a in argv]
+    try:
+        rc = main(argv)
+    except SystemExit as e:  # argparse
+        rc = e.code
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 2, err
+    assert len(lines) == 1 and "Traceback" not in err, err
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    # a refused run leaves no empty --out behind
+    assert not (bad / "chain-out").exists() and not (bad / "none").exists()
+
+
+@pytest.mark.parametrize("argv", [["simulate", "--gain", "K_e=-1"], ["sweep", "--seed", "abc"]])
+def test_entry_point_one_line(argv, tmp_path):
+    r = subprocess.run([sys.executable, "-m", "jaxcool.cli", *argv, "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+
+
+def test_help_is_plain_text(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert "``" not in out and "--force" in out
+
+
+def test_small_run_flags_parse():
+    p = build_parser()
+    a = p.parse_args(["tune", "--config", "x.toml", "--duration", "5", "--settle", "2"])
+    assert (a.duration, a.settle, a.force, a.resume) == (5.0, 2.0, False, False)
+    a = p.parse_args(["pareto", "--config", "x", "--iterations", "1", "--duration", "5"])
+    assert (a.iterations, a.duration) == (1, 5.0)
+    a = p.parse_args(["reproduce", "test2", "--duration", "5", "--solver", "rk4", "--no-progress"])
+    assert (a.duration, a.solver, a.no_progress) == (5.0, "rk4", True)
+    for cmd in (["simulate"], ["sweep"]):
+        assert p.parse_args([*cmd, "--solver", "rk4", "--settle", "1"]).solver == "rk4"
+
+
+def test_simulate_output_folder_policy(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["simulate", "--duration", "2", "--no-noise", "--no-progress", "--out", str(out)]
+    assert main(argv) == 0
+    printed = capsys.readouterr()
+    assert "settling time moved from 150 s to 1 s" in printed.err  # the moved settle, announced
+    assert "settled (t >= 1 s)" in printed.out and "whole run (0-2 s)" in printed.out
+    assert "sound" in printed.out
+    files = sorted(p.name for p in out.iterdir())
+    assert {"metrics.json", "trajectory.npz", "config.toml", "temperatures.png",
+            "actuators.png", "hydraulic_power.png", ".jaxcool-files"} <= set(files)
+    before = (out / "metrics.json").stat().st_mtime_ns
+    assert main(argv) == 2  # a second run into the same folder is refused, before computing
+    err = capsys.readouterr().err
+    assert "not empty" in err and "--force" in err and len(err.strip().splitlines()) == 1
+    assert (out / "metrics.json").stat().st_mtime_ns == before
+    (out / "mine.txt").write_text("user notes")
+    (out / "stale.png").write_bytes(b"x")  # not jaxcool's: kept
+    assert main([*argv, "--force"]) == 0
+    assert (out / "mine.txt").read_text() == "user notes" and (out / "stale.png").exists()
+    assert (out / "metrics.json").stat().st_mtime_ns != before
+    assert not list(out.glob("*.jaxcool-tmp"))
+
+
+def test_tune_refuses_a_finished_run_before_computing(tmp_path, capsys):
+    out = tmp_path / "t"
+    out.mkdir()
+    (out / "history.csv").write_text("iteration\n0\n")
+    assert main(["tune", "--config", TUNE, "--iterations", "1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--resume" in err and "--force" in err
+    assert (out / "history.csv").read_text() == "iteration\n0\n"
+
+
+def test_verdict_sound_saturated_failed():
+    assert verdict({"outcome": 0}, 0.1) == ("sound", True)
+    v, ok = verdict({"outcome": 0}, 1.0)
+    assert ok and "saturated 100 % of samples" in v
+    v, ok = verdict({"outcome": 1, "first_bad_sample": 200}, 0.0, 5e-3)
+    assert not ok and "FAILED" in v and "sample 200" in v and "t = 1 s" in v
+    v, ok = verdict({"outcome": 2, "first_bad_sample": 3}, 0.0)
+    assert not ok and "physical bounds" in v
+
+
+def _m(e, p):
+    return {"s": {"eta_ess_K": e, "p_sys_W": p}}
+
+
+def test_tune_summary_names_start_defaults_and_risk():
+    s = {"tuned": ["K_e"], "controller": "backstepping", "plant": "hydraulic",
+         "gradient": "forward", "iterations": 1, "best_run": 1, "start_label": "gains.starts[0]",
+         "lambda": 0.5, "J": 1.0, "J_initial": 2.0, "metrics": _m(0.2, 170.0),
+         "initial_metrics": _m(1.3, 174.0), "gains": {"K_e": 1e4},
+         "default": {"J": 3.0, "metrics": _m(1.4, 175.0)},
+         "robust": {"measure": "cvar", "samples": 16, "measure_text": "CVaR at alpha = 0.9"}}
+    text = "\n".join(tune_lines(s))
+    assert "gains.starts[0]" in text and "default gains" in text and "its start" in text
+    assert "CVaR" in text and "16 Monte Carlo samples" in text
+
+
+def test_sweep_summary_warns_on_few_samples():
+    assert sweep_warning(8) and "unreliable" in sweep_warning(8)
+    assert sweep_warning(500) is None
+    stat = {"mean": 1, "p50": 1, "p95": 1, "p99": 1, "worst": 1, "worst_index": 0}
+    summary = {"n_failed": 1, "eta_ess_K": stat, "spearman_eta_ess": {"C_e": 1.0}}
+    text = "\n".join(sweep_lines(summary, ("eta_ess_K",), 8))
+    assert "7 sound samples" in text and "N = 7" in text and "unreliable" in text
