@@ -274,7 +274,6 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                     duration=args.duration if args.duration is not None else cfg.duration,
                     source=src,
                     names={"duration": "--duration"} if args.duration is not None else None)
-    out = _out(args)
     _notify(study.notices)
     plant, controller, params, gains, scenario = study.loop
     config = study.sim
@@ -285,6 +284,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                              "(on CPU, XLA_FLAGS=--xla_force_host_platform_device_count=K "
                              "makes K)")  # fmt: skip
         devices = devices[: args.devices]
+    out = _out(args)  # after every check of the input, before any computation
     params_d = _params.cast(params, jnp.float64)
 
     t0 = time.perf_counter()
