@@ -8,6 +8,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from ._stiff import ros2_steps, rosenbrock_euler_steps
+
 _tm = jax.tree_util.tree_map
 
 
@@ -49,4 +51,11 @@ def rk4_steps(f: Callable[[Any, Any], Any], t0: Any, y0: Any, dt: Any, n: int) -
 #: The fixed-cost integrators ``simulate`` can use over one control sample (``SimConfig.solver``).
 #: Each is called as ``solve(f, t0, y0, dt, n)`` with ``f(t, y)`` the vector field of the plant
 #: state and its power-flow quadrature (input held), ``n`` sub-steps of ``dt``; it returns y.
-SOLVERS: dict[str, Callable[..., Any]] = {"rk4": rk4_steps}
+#: Those in ``PLANT_AWARE`` also take ``storage=`` (``Plant.stored_energy``) and ``scale=``
+#: (``Plant.state_scale``) keywords (``docs/solvers.md``).
+SOLVERS: dict[str, Callable[..., Any]] = {
+    "rk4": rk4_steps,
+    "rosenbrock-euler": rosenbrock_euler_steps,
+    "ros2": ros2_steps,
+}
+PLANT_AWARE: frozenset[str] = frozenset({"rosenbrock-euler", "ros2"})

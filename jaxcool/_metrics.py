@@ -25,6 +25,11 @@ class Outcome(enum.IntEnum):
     SOUND = 0  #: every step finite and within the physical bounds
     NONFINITE = 1  #: a step produced NaN or inf
     OUT_OF_BOUNDS = 2  #: a step left the physical bounds (``Plant.within_bounds``): blown up
+    #: the trust check (``SimConfig.trust_check``, ``docs/solvers.md`` §4) found a sample
+    #: whose step disagrees with the same sample at half the step: the integrator is past its
+    #: accuracy or stability limit there. The run is not frozen (its state is finite and within
+    #: bounds), but its metrics must not be trusted.
+    UNTRUSTED_STEP = 3
 
 
 @pytree_dataclass

@@ -20,12 +20,13 @@ import jax
 import jax.numpy as jnp
 
 from ._actuator import clip_opening
-from ._integrate import SOLVERS
+from ._integrate import PLANT_AWARE, SOLVERS
 from ._metrics import Accumulator, Outcome, accumulate, init_accumulator
 from ._params import PlantParams, cast
 from ._pytree import pytree_dataclass, static_field
 from ._scenario import Scenario
 from ._signals import Command, ControllerInfo, Disturbance, Measurement, Reference
+from ._stiff import disagreement
 from .controllers._base import Controller
 from .plants._base import Flows, Plant, PlantState
 
@@ -58,6 +59,10 @@ class SimConfig:
     checkpoint: bool = True
     soft_peak_tau: float = 0.05
     solver: str = "rk4"
+    #: Re-integrate the first sample of every saved block at half the step and flag the run
+    #: ``Outcome.UNTRUSTED_STEP`` where the two disagree (``docs/solvers.md`` §4); costs one
+    #: doubled sample per ``save_every`` samples. The states and metrics are unchanged.
+    trust_check: bool = True
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.control_dt) and self.control_dt > 0):
@@ -96,6 +101,7 @@ class Trajectory:
     outcome: Any  # an ``Outcome`` code (int32)
     first_bad: Any  # first control sample whose step was not sound, -1 if none
     T_ref: Any  # offset of the temperature states [K]
+    trust: Any  # largest trust-check disagreement of the run (<= 1 trusted; 0 if unchecked)
     duration: float = static_field(default=0.0)  # simulated time [s]
     control_dt: float = static_field(default=5e-3)
     save_dt: float = static_field(default=0.1)
@@ -212,6 +218,7 @@ class _Carry:
     acc: Accumulator
     outcome: Any
     first_bad: Any
+    trust: Any
 
 
 @pytree_dataclass
@@ -276,9 +283,14 @@ def simulate(
     settle = jnp.asarray(scenario.settle, dtype)
     sigma = config.noise_sigma * jnp.asarray(noise_scale, dtype) if config.noise else None
     solve = SOLVERS[config.solver]
+    if config.solver in PLANT_AWARE:
+        solve = functools.partial(solve, storage=lambda s: plant.stored_energy(s, params),
+                                  scale=plant.state_scale(params))  # fmt: skip
+    trust_tol = plant.trust_tolerance(params)
 
-    def sample(c: _Carry, k: Any) -> tuple[_Carry, _Record]:
-        """One control sample k: measure, control, hold, integrate, account."""
+    def sample(c: _Carry, k: Any, check: bool = False) -> tuple[_Carry, _Record]:
+        """One control sample k: measure, control, hold, integrate, account; ``check``: also
+        run the trust check on this sample."""
         cs = control_step(plant, controller, k, c.state, c.cstate, params, model, gains,
                           scenario, key, sigma, config.control_dt)  # fmt: skip
 
@@ -289,13 +301,24 @@ def simulate(
         new_state, new_quad = solve(f, cs.t, (c.state, c.quad), dt, m)
         finite = _all_finite((new_state, new_quad))
         ok = finite & plant.within_bounds(new_state, params)
+        if check:
+            fine = solve(f, cs.t, (c.state, c.quad), dt / 2, 2 * m)
+            ratio = disagreement((c.state, c.quad), (new_state, new_quad), fine, trust_tol,
+                                 lambda s: plant.stored_energy(s, params), Ts)  # fmt: skip
+            untrusted = ok & (c.first_bad < 0) & ~(ratio <= 1.0)  # NaN reads as untrusted
+            trust = jnp.where(ok, jnp.maximum(c.trust, ratio), c.trust)
+        else:
+            untrusted, trust = False, c.trust
         # An unsound step freezes the run at its last sound state and is reported.
         new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_state, c.state)
         new_quad = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_quad, c.quad)
-        first = (c.first_bad < 0) & ~ok
+        # An unsound step supersedes an earlier untrusted one.
+        first = ((c.first_bad < 0) | (c.outcome == Outcome.UNTRUSTED_STEP)) & ~ok
         outcome = jnp.where(first, jnp.where(finite, Outcome.OUT_OF_BOUNDS, Outcome.NONFINITE),
                             c.outcome).astype(c.outcome.dtype)  # fmt: skip
         first_bad = jnp.where(first, k.astype(c.first_bad.dtype), c.first_bad)
+        outcome = jnp.where(untrusted, Outcome.UNTRUSTED_STEP, outcome).astype(outcome.dtype)
+        first_bad = jnp.where(untrusted, k.astype(first_bad.dtype), first_bad)
         limit, guard = cs.info.limit, cs.info.guard
         d_energy = (new_quad.hyd_p + new_quad.hyd_f) - (c.quad.hyd_p + c.quad.hyd_f)
         T_e = params.T_ref + c.state.dT_e
@@ -304,12 +327,12 @@ def simulate(
                          config.soft_peak_tau)  # fmt: skip
         record = _Record(t=cs.t, state=c.state, meas=cs.meas, command=cs.applied, T_ed=cs.T_ed,
                          dist=cs.dist, info=cs.info)  # fmt: skip
-        return _Carry(new_state, new_quad, cs.cstate, acc, outcome, first_bad), record
+        return _Carry(new_state, new_quad, cs.cstate, acc, outcome, first_bad, trust), record
 
     def block(carry: _Carry, b: Any) -> tuple[_Carry, _Record]:
         """``save_every`` samples; records the first of them."""
         k0 = b * config.save_every
-        carry, record = sample(carry, k0)
+        carry, record = sample(carry, k0, check=config.trust_check)
 
         def rest(c: _Carry, k: Any) -> tuple[_Carry, None]:
             return sample(c, k)[0], None
@@ -325,7 +348,7 @@ def simulate(
     carry0 = _Carry(state=state0, quad=Flows(z, z, z, z),
                     cstate=controller.init_state(model, gains, dtype), acc=init_accumulator(dtype),
                     outcome=jnp.asarray(Outcome.SOUND, jnp.int32),
-                    first_bad=jnp.asarray(-1, jnp.int32))  # fmt: skip
+                    first_bad=jnp.asarray(-1, jnp.int32), trust=z)  # fmt: skip
     carry, rec = jax.lax.scan(block, carry0, jnp.arange(n_blocks))
     if rem:
 
@@ -336,7 +359,7 @@ def simulate(
     return Trajectory(
         t=rec.t, state=rec.state, meas=rec.meas, command=rec.command, T_ed=rec.T_ed,
         dist=rec.dist, info=rec.info, final_state=carry.state, quad=carry.quad, acc=carry.acc,
-        outcome=carry.outcome, first_bad=carry.first_bad, T_ref=params.T_ref,
+        outcome=carry.outcome, first_bad=carry.first_bad, T_ref=params.T_ref, trust=carry.trust,
         duration=n * config.control_dt, control_dt=config.control_dt,
         save_dt=config.save_every * config.control_dt, settle=float(scenario.settle),
         soft_peak_tau=config.soft_peak_tau,

@@ -130,7 +130,7 @@ def test_sound_runs_are_trusted_and_the_check_changes_no_value():
     b = _sim(st, True, substeps=40, trust_check=False)
     assert int(a.outcome) == Outcome.SOUND and float(a.trust) < 1.0
     for x, y in zip(jax.tree_util.tree_leaves((a.state, a.quad, a.acc)),
-                    jax.tree_util.tree_leaves((b.state, b.quad, b.acc))):  # fmt: skip
+                    jax.tree_util.tree_leaves((b.state, b.quad, b.acc)), strict=True):  # fmt: skip
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 

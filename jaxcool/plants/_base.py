@@ -117,6 +117,32 @@ class Plant(abc.ABC):
             ok &= jnp.abs(P_L) <= PRESSURE_FACTOR * motor.P_S
         return ok
 
+    def stored_energy(self, state: PlantState, params: PlantParams) -> Flows:
+        """Energy [J] held in ``state`` per power flow, such that each flow minus the rate of
+        change of its stored energy depends only on slow states (``docs/solvers.md`` §2). The
+        stiff solvers integrate that remainder and add the exact change of the storage; the
+        default stores nothing (every flow integrated as it is)."""
+        del params
+        z = jnp.zeros_like(state.dT_e)
+        return Flows(heat_in=z, heat_out=z, hyd_p=z, hyd_f=z)
+
+    def state_scale(self, params: PlantParams) -> PlantState:
+        """Typical magnitude of each state component (SI), for scaling a Jacobian and the
+        trust check's tolerances (``docs/solvers.md`` §4): 10 K on temperatures, the rated
+        speeds, the supply pressures."""
+        return PlantState(dT_e=10.0, dT_r=10.0, omega_p=params.omega_p_max,
+                          omega_f=params.omega_f_max, P_Lp=params.pump.P_S,
+                          P_Lf=params.fan.P_S)  # fmt: skip
+
+    def trust_tolerance(self, params: PlantParams) -> PlantState:
+        """How far the trust check lets one sample's end state differ between the run's step
+        and half that step (``docs/solvers.md`` §4): 0.01 K on temperatures, 3 % of the rated
+        speeds; inf (not compared) on the fast states, whose end-of-sample error does not
+        accumulate (a fast mode that went wrong shows in the speeds and the energy)."""
+        inf = float("inf")
+        return PlantState(dT_e=1.0e-2, dT_r=1.0e-2, omega_p=3.0e-2 * params.omega_p_max,
+                          omega_f=3.0e-2 * params.omega_f_max, P_Lp=inf, P_Lf=inf)  # fmt: skip
+
     def measure(self, state: PlantState, params: PlantParams, dist: Disturbance) -> Measurement:
         """Noise-free sensor values (the simulator adds noise)."""
         return Measurement(

@@ -69,3 +69,14 @@ class HydraulicPlant(Plant):
         dwf, dPf, hyd_f = motor_rhs(state.omega_f, state.P_Lf, x_f, params.fan)
         d = PlantState(dT_e=dTe, dT_r=dTr, omega_p=dwp, omega_f=dwf, P_Lp=dPp, P_Lf=dPf)
         return d, Flows(heat_in=dist.Q_in, heat_out=dist.Q_o + q_air, hyd_p=hyd_p, hyd_f=hyd_f)
+
+
+    def stored_energy(self, state: PlantState, params: PlantParams) -> Flows:
+        """Kinetic J omega^2 / 2 plus compressed-oil V_t P_L^2 / (4 beta) energy of each motor
+        drive [J]: by (7)-(8), P_L Q_L = d/dt(that) + B_m omega^2 + T_L omega + C_im P_L^2."""
+        def drive(omega: Any, P_L: Any, m: MotorParams) -> Any:
+            return 0.5 * m.J * omega * omega + m.V_t / (4.0 * m.beta) * P_L * P_L
+
+        z = jnp.zeros_like(state.dT_e)
+        return Flows(heat_in=z, heat_out=z, hyd_p=drive(state.omega_p, state.P_Lp, params.pump),
+                     hyd_f=drive(state.omega_f, state.P_Lf, params.fan))  # fmt: skip

@@ -110,3 +110,20 @@ class ValvePlant(HydraulicPlant):
         d = PlantState(dT_e=dTe, dT_r=dTr, omega_p=dwp, omega_f=dwf, P_Lp=dPp, P_Lf=dPf,
                        valve_p=dvp, valve_f=dvf)  # fmt: skip
         return d, Flows(heat_in=dist.Q_in, heat_out=dist.Q_o + q_air, hyd_p=hyd_p, hyd_f=hyd_f)
+
+
+    def state_scale(self, params: PlantParams) -> PlantState:
+        """As the hydraulic plant's, and per valve: the largest coil current V_max / R, the
+        stroke x_m, and x_m per millisecond for the spool velocity."""
+        def valve(m: MotorParams) -> ValveState:
+            return ValveState(i=m.valve.V_max / m.valve.R, x=m.x_m, v=1.0e3 * m.x_m)
+
+        return dataclasses.replace(super().state_scale(params), valve_p=valve(params.pump),
+                                   valve_f=valve(params.fan))  # fmt: skip
+
+    def trust_tolerance(self, params: PlantParams) -> PlantState:
+        """As the hydraulic plant's; the valve states are fast and not compared."""
+        inf = float("inf")
+        return dataclasses.replace(super().trust_tolerance(params),
+                                   valve_p=ValveState(i=inf, x=inf, v=inf),
+                                   valve_f=ValveState(i=inf, x=inf, v=inf))  # fmt: skip
