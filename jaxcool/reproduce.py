@@ -61,6 +61,7 @@ def run_case(plant: str, controller: str, scenario: str, params: Any = None, gai
                                         g, s, jax.random.PRNGKey(seed), st.sim))  # fmt: skip
     wall = time.perf_counter() - t0
     m = {k: float(v) for k, v in metrics(tr).items()}
+    health = status(tr)
     sig = {k: np.asarray(v) for k, v in dict(
         t=tr.t, T_e=tr.T_e, T_r=tr.T_r, T_ed=tr.T_ed, omega_p=tr.state.omega_p,
         omega_f=tr.state.omega_f, Q_in=tr.dist.Q_in, Q_o=tr.dist.Q_o, X_p=tr.command.X_p,
@@ -68,7 +69,8 @@ def run_case(plant: str, controller: str, scenario: str, params: Any = None, gai
     if opts.tick:
         opts.tick(f"{controller} on {plant}, {scenario}")
     return {"label": f"{controller} on {plant}", "wall_s": wall, "metrics": m,
-            "finite": bool(status(tr)["finite"]), "settle": s.settle, **sig}  # fmt: skip
+            "sound": bool(health["sound"]), "outcome": int(health["outcome"]), "settle": s.settle,
+            **sig}  # fmt: skip
 
 
 def _window(x: np.ndarray, mask: np.ndarray, how: str) -> float:
@@ -126,15 +128,15 @@ def study_table3(out: Path, opts: Options | None = None) -> tuple[list[str], dic
         "it lags the sinusoidal set-point, and its fan target hits omega_f,max = 200 rad/s on "
         "part of each period (see saturation in results.json); the PID integrates the error and "
         "holds the pump at 62.8 rad/s, so it tracks better here, at more power. PWM's power "
-        "includes the fan's on/off acceleration. Tuning (issue 4) compares them on one cost; "
+        "includes the fan's on/off acceleration. Tuning compares them on one cost (`jaxcool pareto`, `docs/tuning.md`); "
         "the paper's ordering of errors is not reproduced with untuned gains.", "",
         "### The printed gains tried literally (`backstepping-paper`, K = 1500, 1500, 2000, 2500)",
-        "", "| plant | parameters | abs(eta_ess) [K] | P_sys [W] | finite |", "|---|---|---|---|---|",
+        "", "| plant | parameters | abs(eta_ess) [K] | P_sys [W] | sound |", "|---|---|---|---|---|",
         f"| paper | paper-printed | {_fmt(lm['eta_ess_K'])} | {_fmt(lm['p_sys_W'])} | "
-        f"{lit['finite']} |",
-        f"| paper | bench | {_fmt(bm['eta_ess_K'])} | {_fmt(bm['p_sys_W'])} | {lit_b['finite']} |",
+        f"{lit['sound']} |",
+        f"| paper | bench | {_fmt(bm['eta_ess_K'])} | {_fmt(bm['p_sys_W'])} | {lit_b['sound']} |",
         f"| hydraulic | bench | {_fmt(hm['eta_ess_K'])} | {_fmt(hm['p_sys_W'])} | "
-        f"{lit_h['finite']} |", "",
+        f"{lit_h['sound']} |", "",
         "On the `paper` plant the printed K_p, K_f give speed-loop time constants J/(x_m K) of "
         "15 us and 2.7 ms, far below the 5 ms control period: the valves go bang-bang and the "
         "speeds chatter. On the physical plant the published pump law is positive feedback (the "
@@ -148,7 +150,7 @@ def study_table3(out: Path, opts: Options | None = None) -> tuple[list[str], dic
         "![published law on the physical plant](published_law_on_hydraulic.png)", "",
         "![Fig. 5 / Table 3](fig5_table3.png)", "",
     ]  # fmt: skip
-    res = {k: {"metrics": v["metrics"], "finite": v["finite"]} for k, v in runs.items()}
+    res = {k: {"metrics": v["metrics"], "sound": v["sound"]} for k, v in runs.items()}
     res["printed-gains"] = {"paper/paper-printed": lm, "paper/bench": bm, "hydraulic/bench": hm}
     return lines, res
 
@@ -180,7 +182,7 @@ def study_fig3(out: Path, opts: Options | None = None) -> tuple[list[str], dict[
         "drops at 1000 / 1700 s [K] | samples at a limit |", "|---|---|---|---|---|", *rows, "",
         "![Fig. 3](fig3.png)", "",
     ]  # fmt: skip
-    return lines, {k: {"metrics": v["metrics"], "finite": v["finite"]} for k, v in runs.items()}
+    return lines, {k: {"metrics": v["metrics"], "sound": v["sound"]} for k, v in runs.items()}
 
 
 def study_test1(out: Path, opts: Options | None = None) -> tuple[list[str], dict[str, Any]]:
@@ -201,7 +203,7 @@ def study_test1(out: Path, opts: Options | None = None) -> tuple[list[str], dict
         "(mean fan speed) | the paper's +10 % is of mass flow; our load step is a guess |", "",
         "![Fig. 4](fig4.png)", "",
     ]  # fmt: skip
-    return lines, {"backstepping": {"metrics": m, "finite": r["finite"]}}
+    return lines, {"backstepping": {"metrics": m, "sound": r["sound"]}}
 
 
 def check_study(which: str) -> tuple[str, ...]:
