@@ -41,11 +41,12 @@ def verdict(status: dict[str, Any], saturation_fraction: float, control_dt: floa
 
 
 def simulate_lines(title: str, m: dict[str, Any], st: dict[str, Any], duration: float,
-                   settle: float, wall: float, control_dt: float) -> tuple[list[str], bool]:  # fmt: skip
+                   settle: float, compile_s: float, run_s: float, control_dt: float
+                   ) -> tuple[list[str], bool]:  # fmt: skip
     """The summary of ``jaxcool simulate``; returns (lines, sound)."""
     v, ok = verdict(st, m["saturation_fraction"], control_dt)
     return [
-        f"{title}: {duration:g} s simulated in {wall:.1f} s: {v}",
+        f"{title}: {duration:g} s simulated in {run_s:.1f} s (compile {compile_s:.1f} s): {v}",
         f"  settled (t >= {settle:g} s): |eta_ess| = {m['eta_ess_K']:.3f} K, RMS error = "
         f"{m['rms_error_settled_K']:.3f} K, P_sys = {m['p_sys_settled_W']:.1f} W",
         f"  whole run (0-{duration:g} s): RMS error = {m['rms_error_K']:.3f} K, peak error = "

@@ -128,14 +128,18 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     key = jax.random.PRNGKey(args.seed)
 
     bar = _bar(not args.no_progress, 3, "simulate: compiling and running")
+    # Compile ahead of time, so the run time excludes it (both are reported).
     t0 = time.perf_counter()
-    traj = jax.block_until_ready(simulate(plant, controller, params_d, gains, scenario, key, config))
-    wall = time.perf_counter() - t0
+    run = simulate.lower(plant, controller, params_d, gains, scenario, key, config).compile()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    traj = jax.block_until_ready(run(params_d, gains, scenario, key))
+    run_s = time.perf_counter() - t0
     bar.update(1)
     bar.set_description_str("simulate: writing files")
     m = {k: float(v) for k, v in to_python(metrics(traj)).items() if v is not None}
     st = to_python(status(traj))
-    result = {**to_python(metrics(traj)), "status": st, "wall_time_s": wall,
+    result = {**to_python(metrics(traj)), "status": st, "compile_s": compile_s, "run_s": run_s,
               "plant": plant.name, "controller": controller.name, "scenario": scenario.name,
               "params": args.params, "seed": args.seed, "settle_s": scenario.settle}  # fmt: skip
     write_json(out / "metrics.json", result)
@@ -161,7 +165,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     nan = {k: float("nan") for k in result if k.endswith(("_K", "_W", "fraction"))}
     lines, sound = simulate_lines(title, {**nan, **m}, st, scenario.duration, scenario.settle,
-                                  wall, config.control_dt)  # fmt: skip
+                                  compile_s, run_s, config.control_dt)  # fmt: skip
     print("\n".join(lines))
     print(f"  results in {out}/")
     return 0 if sound else 1

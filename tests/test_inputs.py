@@ -144,7 +144,9 @@ def test_cli_simulate_writes_results(tmp_path, capsys):
     for key in ("eta_ess_K", "mean_abs_error_K", "rms_error_K", "peak_error_K", "p_sys_W",
                 "energy_J", "saturation_fraction", "status"):
         assert key in m
-    assert m["status"]["finite"] is True
+    assert m["status"]["sound"] is True and m["status"]["outcome"] == 0
+    # compile and run are timed apart (the run excludes compilation)
+    assert m["compile_s"] > 0.0 and m["run_s"] > 0.0 and "wall_time_s" not in m
     cfg = tomllib.loads((out / "config.toml").read_text())
     assert cfg["params"]["fan"]["J"] == 0.03 and cfg["params"]["pump"]["T_L0"] == 0.0
     assert cfg["params"]["omega_po"] == 40.0  # paper-test2's minimum pump speed
@@ -152,7 +154,8 @@ def test_cli_simulate_writes_results(tmp_path, capsys):
     assert arr["T_e_K"].shape == arr["t_s"].shape and arr["t_s"].shape[0] == 20
     for png in ("temperatures.png", "actuators.png", "hydraulic_power.png"):
         assert (out / png).stat().st_size > 1000
-    assert "eta_ess" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "eta_ess" in printed and "(compile " in printed
 
 
 def test_cli_reproduce_rejects_unknown_study(capsys, tmp_path):
