@@ -50,20 +50,22 @@ def cmd_list(args: argparse.Namespace) -> int:
     from .controllers import CONTROLLERS
     from .plants import PLANTS
 
+    def first_line(doc: str | None) -> str:  # a docstring's summary, without reST quoting
+        return (doc or "").strip().splitlines()[0].replace("``", "").replace("`", "")
+
     print("scenarios:")
     for name, make in SCENARIOS.items():
         s = make()
         print(f"  {name:<14} {s.duration:7.0f} s  {s.description}")
     print("plants (--plant):")
     for name, cls in PLANTS.items():
-        doc = (sys.modules[cls.__module__].__doc__ or "").strip().splitlines()[0]
-        print(f"  {name:<18} {doc}")
+        print(f"  {name:<18} {first_line(sys.modules[cls.__module__].__doc__)}")
     print("parameter sets (--params):")
     for name, make in PARAM_SETS.items():
-        print(f"  {name:<14} {(make.__doc__ or '').strip().splitlines()[0]}")
+        print(f"  {name:<14} {first_line(make.__doc__)}")
     print("controllers (--controller):")
     for name, cls in CONTROLLERS.items():
-        print(f"  {name:<19} {(cls.__doc__ or '').strip().splitlines()[0]}")
+        print(f"  {name:<19} {first_line(cls.__doc__)}")
     return 0
 
 

@@ -176,3 +176,13 @@ def test_sweep_summary_warns_on_few_samples():
     summary = {"n_failed": 1, "eta_ess_K": stat, "spearman_eta_ess": {"C_e": 1.0}}
     text = "\n".join(sweep_lines(summary, ("eta_ess_K",), 8))
     assert "7 sound samples" in text and "N = 7" in text and "unreliable" in text
+
+
+def test_list_prints_plain_text_without_notes_outside_the_repository(capsys):
+    from jaxcool.cli import main as cli_main
+
+    assert cli_main(["list"]) == 0
+    out = capsys.readouterr().out
+    for name in ("paper-test2", "hydraulic+valves", "bench", "backstepping", "pid"):
+        assert name in out
+    assert "`" not in out and "paper-audit" not in out and "notes §" not in out
