@@ -33,9 +33,10 @@ import jax.numpy as jnp
 
 from .._params import bench
 from .._pytree import pytree_dataclass
-from .._signals import Command, ControllerInfo
+from .._signals import Command, ControllerInfo, Reference
 from ._backstepping_paper import BacksteppingGains, BacksteppingPaper, backstepping_paper_law
 from ._base import Controller
+from ._conditioning import FilteredTemperatures, filter_temperatures, soft_rate_limit
 from ._speed_loops import (
     ROBUST_RATES,
     LoopIntegrators,
@@ -61,6 +62,11 @@ class CorrectedGains:
     K_If: Any  # fan speed integral [N*m/rad]
     K_IPp: Any  # pump pressure integral [m^3/(s^2*Pa)]
     K_IPf: Any  # fan pressure integral [m^3/(s^2*Pa)]
+    # Conditioning for real sensors (docs/controllers.md §5); 0 = off, the paper's law:
+    tau_T: Any = 0.0  # time constant of the temperature-measurement filter [s]
+    rate_p: Any = 0.0  # soft rate limit of the pump speed target [rad/s^2]
+    rate_f: Any = 0.0  # soft rate limit of the fan speed target [rad/s^2]
+    K_Ie: Any = 0.0  # integral action on eta_e [W/(K*s)]: shifts the set-point by (K_Ie/K_e) int eta_e
 
     def pump_loop(self) -> tuple[Any, Any, Any, Any]:
         """The pump loop's (K_w, K_P, K_I, K_IP)."""
@@ -73,10 +79,15 @@ class CorrectedGains:
 
 @pytree_dataclass
 class CorrectedState:
-    """The speed loops' integrator states."""
+    """The speed loops' integrators, the temperature filter, the thermal integral
+    int eta_e dt [K*s] and the previous (rate-limited) speed targets [rad/s]."""
 
     pump: LoopIntegrators
     fan: LoopIntegrators
+    filt: FilteredTemperatures
+    xi_e: Any
+    omega_pd: Any
+    omega_fd: Any
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,7 +98,8 @@ class Backstepping(Controller):
     #: docs/backstepping-design.md: K_e, K_r weight the thermal Lyapunov terms and the speed /
     #: pressure dampings make V_m decrease; the integral gains may be 0 (the stateless law).
     positive_gains: ClassVar[tuple[str, ...]] = ("K_e", "K_r", "K_p", "K_f", "K_Pp", "K_Pf")
-    nonnegative_gains: ClassVar[tuple[str, ...]] = ("K_Ip", "K_If", "K_IPp", "K_IPf")
+    nonnegative_gains: ClassVar[tuple[str, ...]] = ("K_Ip", "K_If", "K_IPp", "K_IPf", "tau_T",
+                                                    "rate_p", "rate_f", "K_Ie")
     T_vro: float = 317.0  # [K]
     delta1: float = 0.5  # floor of T_e - T_r [K]
     delta2: float = 2.0  # floor of T_e - T_inf [K]
@@ -104,11 +116,18 @@ class Backstepping(Controller):
 
     def init_state(self, params: Any, gains: Any, dtype: Any) -> CorrectedState:
         z = jnp.zeros((), dtype)
-        return CorrectedState(pump=LoopIntegrators(z, z), fan=LoopIntegrators(z, z))
+        return CorrectedState(pump=LoopIntegrators(z, z), fan=LoopIntegrators(z, z),
+                              filt=FilteredTemperatures.zeros(dtype), xi_e=z, omega_pd=z,
+                              omega_fd=z)  # fmt: skip
 
     def __call__(self, t, meas, ref, state, params, gains, dt):
+        started = state.filt.started
+        meas, filt = filter_temperatures(meas, state.filt, gains.tau_T, dt)
+        # Integral action as a set-point shift: u_e = K_e eta_e + K_Ie int eta_e exactly, and
+        # every other use of eta_e in the law sees the same shifted error.
+        shifted = Reference(T_ed=ref.T_ed + gains.K_Ie / gains.K_e * state.xi_e)
         th = backstepping_paper_law(
-            meas, ref, params,
+            meas, shifted, params,
             BacksteppingGains(K_e=gains.K_e, K_r=gains.K_r, K_p=gains.K_p, K_f=gains.K_f),
             BacksteppingPaper(T_vro=self.T_vro, delta1=self.delta1, delta2=self.delta2),
         )  # fmt: skip
@@ -120,6 +139,8 @@ class Backstepping(Controller):
         gamma_p = -M1D * (th.eta_e + r_coef * th.eta_r)
         gamma_f = M2Di * th.eta_r
         settings = SpeedLoopSettings(mu=self.mu, dP_min=self.dP_min)
+        omega_pd = soft_rate_limit(th.omega_pd, state.omega_pd, started, gains.rate_p, dt)
+        omega_fd = soft_rate_limit(th.omega_fd, state.omega_fd, started, gains.rate_f, dt)
 
         def loop(motor, target, omega, P_L, gamma, xi, loop_gains):
             K_w, K_P, K_I, K_IP = loop_gains
@@ -129,9 +150,9 @@ class Backstepping(Controller):
                                   flow_offset=Q_I)  # fmt: skip
             return out, integral_update(xi, out, dt)
 
-        pump, xi_p = loop(params.pump, th.omega_pd, meas.omega_p, meas.P_Lp, gamma_p, state.pump,
+        pump, xi_p = loop(params.pump, omega_pd, meas.omega_p, meas.P_Lp, gamma_p, state.pump,
                           gains.pump_loop())  # fmt: skip
-        fan, xi_f = loop(params.fan, th.omega_fd, meas.omega_f, meas.P_Lf, gamma_f, state.fan,
+        fan, xi_f = loop(params.fan, omega_fd, meas.omega_f, meas.P_Lf, gamma_f, state.fan,
                          gains.fan_loop())  # fmt: skip
         dtype = pump.X.dtype
         g, lim = th.guards, th.limits
@@ -139,9 +160,14 @@ class Backstepping(Controller):
                  + pump.guard + fan.guard)  # fmt: skip
         limit = (lim["limit_fan_off"].astype(dtype) + lim["limit_omega_pd"].astype(dtype)
                  + lim["limit_omega_fd"].astype(dtype) + pump.limit + fan.limit)
+        # conditional integration (anti-windup): hold while a thermal-layer target is clipped
+        clipped = lim["limit_fan_off"] | lim["limit_omega_pd"] | lim["limit_omega_fd"]
+        xi_e = jnp.where(clipped, state.xi_e, state.xi_e + dt * (ref.T_ed - meas.T_e))
         signals = {
-            "case": th.case.astype(dtype), "omega_pd": th.omega_pd, "omega_fd": th.omega_fd,
+            "case": th.case.astype(dtype), "omega_pd": omega_pd, "omega_fd": omega_fd,
             "T_vr": th.T_vr, "u_e": th.u_e, "F": th.F, "P_Ldp": pump.P_Ld, "P_Ldf": fan.P_Ld,
         }  # fmt: skip
-        return (Command(X_p=pump.X, X_f=fan.X), CorrectedState(pump=xi_p, fan=xi_f),
+        new = CorrectedState(pump=xi_p, fan=xi_f, filt=filt, xi_e=xi_e, omega_pd=omega_pd,
+                             omega_fd=omega_fd)  # fmt: skip
+        return (Command(X_p=pump.X, X_f=fan.X), new,
                 ControllerInfo(guard=guard, limit=limit, signals=signals))  # fmt: skip

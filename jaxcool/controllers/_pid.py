@@ -19,6 +19,7 @@ from .._motor import orifice_root, steady_pressure
 from .._pytree import pytree_dataclass
 from .._signals import Command, ControllerInfo
 from ._base import Controller
+from ._conditioning import FilteredTemperatures, filter_temperatures
 
 
 @pytree_dataclass
@@ -28,6 +29,7 @@ class PIDGains:
     K_P: Any = 0.26  # [1/K]
     K_I: Any = 0.01  # [1/(K*s)]
     K_D: Any = 0.44  # [s/K]
+    tau_T: Any = 0.0  # temperature-measurement filter [s] (0: off; docs/controllers.md §5)
 
 
 @pytree_dataclass
@@ -38,11 +40,12 @@ class PIDState:
     started: Any  # 0 before the first sample (no derivative kick), then 1
     pump_integral: Any  # int(omega* - omega_p) dt [rad]
     duty: Any  # latched PWM duty [-]
+    filt: FilteredTemperatures  # the temperature filter
 
 
 def _zero_state(dtype: Any) -> PIDState:
     z = jnp.zeros((), dtype)
-    return PIDState(z, z, z, z, z, z)
+    return PIDState(z, z, z, z, z, z, FilteredTemperatures.zeros(dtype))
 
 
 def pump_hold(omega_target: float, omega: Any, integral: Any, params: Any, dt: float,
@@ -68,7 +71,7 @@ def pid_step(gains: PIDGains, s: PIDState, e: Any, bias: float, tau_d: float, dt
     saturated = ((out >= 1.0) & (e > 0)) | ((out <= 0.0) & (e < 0))
     integral = jnp.where(saturated, s.integral, s.integral + e * dt)
     new = PIDState(integral=integral, d_filt=d, e_prev=e, started=jnp.ones_like(e),
-                   pump_integral=s.pump_integral, duty=s.duty)  # fmt: skip
+                   pump_integral=s.pump_integral, duty=s.duty, filt=s.filt)  # fmt: skip
     return out, new
 
 
@@ -79,7 +82,7 @@ class PID(Controller):
     name: ClassVar[str] = "pid"
     #: e = T_e - T_ed opens the fan valve when hot (docs/controllers.md §2): a negative gain
     #: is positive feedback; a zero one switches its term off.
-    nonnegative_gains: ClassVar[tuple[str, ...]] = ("K_P", "K_I", "K_D")
+    nonnegative_gains: ClassVar[tuple[str, ...]] = ("K_P", "K_I", "K_D", "tau_T")
     #: The paper plant's spool input acts with the opposite sign (see the module docstring).
     physical_plants_only: ClassVar[bool] = True
     omega_pump: float = 62.8  # [rad/s]
@@ -98,8 +101,9 @@ class PID(Controller):
                dt: float):  # fmt: skip
         X_p, pump_int = pump_hold(self.omega_pump, meas.omega_p, state.pump_integral, params,
                                   dt, self.pump_kp, self.pump_ki)  # fmt: skip
+        meas, filt = filter_temperatures(meas, state.filt, gains.tau_T, dt)
         out, state = pid_step(gains, state, meas.T_e - ref.T_ed, self.bias, self.tau_d, dt)
-        return X_p, out, dataclasses.replace(state, pump_integral=pump_int)
+        return X_p, out, dataclasses.replace(state, pump_integral=pump_int, filt=filt)
 
     def __call__(self, t, meas, ref, state, params, gains, dt):
         X_p, X_f, state = self._loops(meas, ref, state, params, gains, dt)
@@ -116,7 +120,7 @@ class PWM(PID):
     name: ClassVar[str] = "pwm"
     #: e = T_e - T_ed opens the fan valve when hot (docs/controllers.md §2): a negative gain
     #: is positive feedback; a zero one switches its term off.
-    nonnegative_gains: ClassVar[tuple[str, ...]] = ("K_P", "K_I", "K_D")
+    nonnegative_gains: ClassVar[tuple[str, ...]] = ("K_P", "K_I", "K_D", "tau_T")
     period: float = 1.0  # PWM period [s]
 
     def default_gains(self) -> PIDGains:

@@ -179,9 +179,12 @@ def parse_config(data: dict[str, Any], source: str = "") -> TuneConfig:
     kw["noise_keys"] = noise.number("keys", 1, lo=1, hi=64, integer=True)
     kw["noise_sigma"] = noise.number("sigma", None, lo=0.0)
 
-    names = [f.name for f in dataclasses.fields(CONTROLLERS[kw["controller"]]().default_gains())]
+    defaults = CONTROLLERS[kw["controller"]]().default_gains()
+    names = [f.name for f in dataclasses.fields(defaults)]
     gains = top.table("gains", _ALLOWED["gains"])
-    tune = gains.get("tune", names)
+    # by default every gain whose default is > 0: the tuner works in log space, so a gain that
+    # is off at 0 (a filter, a rate limit) is tuned only when named, from a positive initial
+    tune = gains.get("tune", [n for n in names if float(getattr(defaults, n)) > 0])
     if not isinstance(tune, list) or not tune or any(t not in names for t in tune):
         raise gains.fail("tune", f" = {tune!r}: must be a non-empty list of gain names of "
                                  f"'{kw['controller']}'; valid: {', '.join(names)}")  # fmt: skip
