@@ -13,10 +13,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ._cli_parser import EXIT_BAD_INPUT, build_parser
+
 # Modules that load jax (and matplotlib) are imported inside the commands: `jaxcool --help`
 # and argument errors then answer at once, and `sweep` sets XLA_FLAGS before jax starts.
-
-EXIT_BAD_INPUT = 2
 
 
 class InputError(ValueError):
@@ -91,6 +91,22 @@ def _solver(name: str | None) -> dict[str, str]:
     return {"solver": name}
 
 
+def _tuned(path: str | None, controller: str | None, default: str = "backstepping"
+           ) -> tuple[str, dict[str, float]]:  # fmt: skip
+    """The controller to run and the gains of ``--gains FILE`` (a ``best_gains.json``). The
+    file's controller is used when ``--controller`` is not given; a different one is refused,
+    since its gains would mean nothing to that law."""
+    if path is None:
+        return controller or default, {}
+    from .setup import load_gains_file  # deferred: loads jax
+
+    f = load_gains_file(path)
+    if controller is not None and f.controller is not None and controller != f.controller:
+        raise InputError(f"--gains {path!r} holds gains of controller {f.controller!r}, not "
+                         f"--controller {controller!r}; drop --controller or pick another file")
+    return controller or f.controller or default, f.gains
+
+
 def _bar(progress: bool, total: int, desc: str) -> Any:
     from tqdm import tqdm  # deferred: only a command that reports progress needs it
 
@@ -113,9 +129,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from .io.outdir import write_npz
     from .setup import resolve
 
-    study = resolve(args.plant, args.controller, args.params, args.scenario,
+    controller_name, tuned = _tuned(args.gains, args.controller)
+    study = resolve(args.plant, controller_name, args.params, args.scenario,
                     overrides=_parse_assignments(args.set, "set"),
-                    gains=_parse_assignments(args.gain, "gain"), load=args.load,
+                    gains={**tuned, **_parse_assignments(args.gain, "gain")}, load=args.load,
                     duration=args.duration, settle=args.settle,
                     sim={"noise": not args.no_noise, "save_every": args.save_every,
                          "substeps": args.substeps, **_solver(args.solver)},
@@ -274,6 +291,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         if v is not None and v < 1:
             raise InputError(f"{flag} {v} must be an integer >= 1")
     src = cfg.source or None
+    if args.gains is not None:
+        controller_name, tuned = _tuned(args.gains, None)
+        if controller_name != cfg.controller and args.config is not None:
+            raise InputError(f"--gains {args.gains!r} holds gains of controller "
+                             f"{controller_name!r}; the sweep config runs {cfg.controller!r}")
+        cfg = dataclasses.replace(cfg, controller=controller_name, gains={**cfg.gains, **tuned})
     study = resolve(cfg.plant, cfg.controller, cfg.params, cfg.scenario, gains=cfg.gains,
                     load=cfg.load, settle=args.settle if args.settle is not None else cfg.settle,
                     sim={"noise": cfg.noise, **cfg.sim, **_solver(args.solver)},
@@ -323,109 +346,6 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse with the CLI's error contract: one line on stderr, exit status 2."""
-
-    def error(self, message: str) -> Any:  # argparse's hook for every usage error
-        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
-def _common(sp: argparse.ArgumentParser, default_out: str, resume: bool = False,
-            duration: bool = True, solver: bool = False) -> None:
-    sp.add_argument("--out", default=default_out, help=f"output folder (default {default_out})")
-    sp.add_argument("--force", action="store_true",
-                    help="replace the files jaxcool wrote in a non-empty --out (others are kept)")
-    if resume:
-        sp.add_argument("--resume", action="store_true",
-                        help="continue the run in --out from its checkpoint")
-    if duration:
-        sp.add_argument("--duration", type=float, metavar="S",
-                        help="override every scenario's duration [s] (settling time capped at "
-                             "half of it, with a notice)")  # fmt: skip
-        sp.add_argument("--settle", type=float, metavar="S",
-                        help="override the settling time [s] after which metrics are taken")
-    if solver:
-        sp.add_argument("--solver", metavar="NAME",
-                        help="integrator (a name of jaxcool.SOLVERS; default rk4)")
-    sp.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-DESCRIPTION = """jaxcool: simulate, tune and sweep the hydraulic-actuated engine cooling system.
-
-Every command writes its results to --out and prints a short summary. A non-empty --out is
-refused unless --force (replaces the files jaxcool wrote there) or --resume (tune, pareto).
-Bad input exits with status 2 and one line naming the field, the value and what is valid."""
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="jaxcool", description=DESCRIPTION,
-                formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
-    sub = p.add_subparsers(dest="command", required=True)
-
-    s = sub.add_parser("simulate", help="simulate one closed-loop run and write its results")
-    s.add_argument("--scenario", default="paper-test2", help="scenario name or TOML file")
-    s.add_argument("--plant", default="hydraulic",
-                   help="paper | hydraulic (default) | hydraulic+valves")
-    s.add_argument("--params", default="bench", help="bench | paper-printed | TOML file")
-    s.add_argument("--set", action="append", metavar="NAME=VALUE",
-                   help="override a parameter, e.g. --set pump.J=1e-4 (repeatable)")
-    s.add_argument("--load", choices=["constant", "quadratic"], default="constant",
-                   help="load torque model of pump and fan")
-    s.add_argument("--controller", default="backstepping", help="controller name (jaxcool list)")
-    s.add_argument("--gain", action="append", metavar="NAME=VALUE", help="override a gain")
-    s.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
-    s.add_argument("--no-noise", action="store_true", help="switch the sensor noise off")
-    s.add_argument("--save-every", type=int, default=20, help="keep every N-th control sample")
-    s.add_argument("--substeps", type=int, help="integrator sub-steps per 5 ms sample")
-    s.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
-    _common(s, "runs/simulate", solver=True)
-    s.set_defaults(func=cmd_simulate)
-
-    r = sub.add_parser("reproduce", help="reproduce the paper's results (report.md, figures)")
-    r.add_argument("study", help="fig3 | test1 | test2 | table3 | all")
-    _common(r, "runs/reproduce", solver=True)
-    r.set_defaults(func=cmd_reproduce)
-
-    t = sub.add_parser("tune", help="tune controller gains by gradient descent (optax)")
-    t.add_argument("--config", required=True, help="tuning config TOML (see tuning/)")
-    t.add_argument("--iterations", type=int, help="override run.iterations")
-    t.add_argument("--robust", metavar="RISK.toml",
-                   help="robust tuning over Monte Carlo batches: a TOML with the risk measure "
-                        "and uncertainty spec (see tuning/robust-*.toml)")  # fmt: skip
-    t.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
-    _common(t, "runs/tune", resume=True)
-    t.set_defaults(func=cmd_tune)
-
-    sw = sub.add_parser("sweep", help="Monte Carlo sweep over parameter and scenario uncertainty")
-    sw.add_argument("--config", help="sweep config TOML (see tuning/sweep-paper-test2.toml); "
-                    "default: hydraulic, backstepping, bench, paper-test2")
-    sw.add_argument("--n", type=int, help="number of samples (default: the config's n)")
-    sw.add_argument("--seed", type=int, help="seed of the samples and their noise (default 0)")
-    sw.add_argument("--chunk", type=int, help="samples per batch (default: fit 1 GiB per device)")
-    sw.add_argument("--devices", type=int, metavar="K",
-                    help="shard the samples over the first K local devices (default: all; "
-                         "on CPU one per core, unless XLA_FLAGS sets "
-                         "--xla_force_host_platform_device_count)")
-    sw.add_argument("--uncertainty", metavar="FILE",
-                    help="uncertainty spec TOML (default: the config's, else the bundled one)")
-    sw.add_argument("--grad-worst", type=int, default=0, metavar="K",
-                    help="also the gradient sensitivity of the K worst samples (forward-mode AD)")
-    sw.add_argument("--no-plots", action="store_true", help="write no PNG plots")
-    _common(sw, "runs/sweep", solver=True)
-    sw.set_defaults(func=cmd_sweep)
-
-    pa = sub.add_parser("pareto", help="tracking-power front: tune for a sweep of lambda")
-    pa.add_argument("--config", required=True, help="Pareto config TOML (tuning/pareto-*.toml)")
-    pa.add_argument("--iterations", type=int, help="override every tuning config's iterations")
-    pa.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
-    _common(pa, "runs/pareto", resume=True)
-    pa.set_defaults(func=cmd_pareto)
-
-    ls = sub.add_parser("list", help="list scenarios, plants, parameter sets and controllers")
-    ls.set_defaults(func=cmd_list)
-    return p
-
-
 def _one_line(e: BaseException) -> str:
     """The error as one line: a multi-line message is joined, an OSError names its file."""
     if isinstance(e, OSError) and not isinstance(e, FileExistsError) and e.filename:
@@ -442,8 +362,10 @@ def main(argv: list[str] | None = None) -> int:
     import jax  # deferred: --help and argument errors need no jax
 
     jax.config.update("jax_enable_x64", not getattr(args, "float32", False))
+    commands = {"simulate": cmd_simulate, "reproduce": cmd_reproduce, "tune": cmd_tune,
+                "sweep": cmd_sweep, "pareto": cmd_pareto, "list": cmd_list}
     try:
-        return args.func(args)
+        return commands[args.command](args)
     except (ValueError, OSError) as e:  # bad input: the message names the field and its range
         od = getattr(args, "outdir", None)
         if od is not None:

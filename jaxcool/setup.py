@@ -178,6 +178,41 @@ def check_gain_sign(controller: Controller, key: str, value: float, name: str) -
                          "(a negative value is positive feedback: docs/controllers.md)")  # fmt: skip
 
 
+@dataclasses.dataclass(frozen=True)
+class GainsFile:
+    """The gains a tuning run wrote (``best_gains.json``): ``gains`` (every tuned value:
+    gains, filter constants, rates), and the ``controller`` and ``plant`` they were tuned for
+    when the file says so."""
+
+    gains: dict[str, float]
+    controller: str | None = None
+    plant: str | None = None
+    path: str = ""
+
+
+def load_gains_file(path: str | Path, name: str = "--gains") -> GainsFile:
+    """Read a JSON file with a top-level ``gains`` table (what ``jaxcool tune`` writes as
+    ``best_gains.json``); errors name the file and what is wrong (``ValueError``)."""
+    import json
+
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"{name} {str(p)!r}: file not found")
+    try:
+        doc = json.loads(p.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{name} {str(p)!r}: not valid JSON ({e})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("gains"), dict):
+        raise ValueError(f"{name} {str(p)!r}: no top-level \"gains\" table")
+    gains = {}
+    for k, v in doc["gains"].items():
+        check_number(f"{p}: gains.{k}", v, error=ValueError)
+        gains[k] = float(v)
+    ctrl, plant = doc.get("controller"), doc.get("plant")
+    return GainsFile(gains=gains, controller=ctrl if isinstance(ctrl, str) else None,
+                     plant=plant if isinstance(plant, str) else None, path=str(p))  # fmt: skip
+
+
 def resolve_gains(controller: Controller, overrides: Mapping[str, float] | None = None,
                   name: str = "gain") -> Any:  # fmt: skip
     """The controller's default gains with ``overrides`` (finite numbers, known names)."""

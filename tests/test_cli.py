@@ -186,3 +186,44 @@ def test_list_prints_plain_text_without_notes_outside_the_repository(capsys):
     for name in ("paper-test2", "hydraulic+valves", "bench", "backstepping", "pid"):
         assert name in out
     assert "`" not in out and "paper-audit" not in out and "notes §" not in out
+
+
+def test_gains_file_runs_the_tuned_controller(tmp_path, capsys):
+    """--gains FILE (a tuning run's best_gains.json) sets every tuned value and the controller;
+    --gain overrides it; a mismatched --controller or a broken file exits 2 with one line."""
+    import json
+
+    f = tmp_path / "best_gains.json"
+    f.write_text(json.dumps({"controller": "pid", "plant": "hydraulic",
+                             "gains": {"K_P": 0.3, "K_I": 0.02, "K_D": 0.4, "tau_T": 1.5}}))
+    out = tmp_path / "run"
+    assert main(["simulate", "--gains", str(f), "--gain", "K_D=0.5", "--duration", "2",
+                 "--no-progress", "--out", str(out)]) == 0
+    cfg = (out / "config.toml").read_text()
+    assert 'controller = "pid"' in cfg and "tau_T = 1.5" in cfg and "K_D = 0.5" in cfg
+    capsys.readouterr()
+    assert main(["simulate", "--gains", str(f), "--controller", "backstepping",
+                 "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "holds gains of controller 'pid'" in err and len(err.splitlines()) == 1
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"gains": {"K_P": "big"}}))
+    assert main(["simulate", "--gains", str(bad), "--out", str(tmp_path / "c")]) == 2
+    assert "gains.K_P" in capsys.readouterr().err
+    assert main(["simulate", "--gains", str(tmp_path / "none.json"),
+                 "--out", str(tmp_path / "d")]) == 2
+    assert "file not found" in capsys.readouterr().err
+
+
+def test_sweep_takes_a_gains_file(tmp_path):
+    import json
+    import tomllib
+
+    f = tmp_path / "best_gains.json"
+    f.write_text(json.dumps({"controller": "backstepping", "gains": {"K_e": 7000.0, "tau_T": 1.0}}))
+    out = tmp_path / "sw"
+    assert main(["sweep", "--gains", str(f), "--n", "2", "--duration", "1", "--no-plots",
+                 "--no-progress", "--out", str(out)]) == 0
+    cfg = tomllib.loads((out / "config.toml").read_text())
+    assert cfg["controller"] == "backstepping"
+    assert cfg["gains"]["K_e"] == 7000.0 and cfg["gains"]["tau_T"] == 1.0

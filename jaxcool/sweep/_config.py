@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 from typing import Any
 
-from .._validate import ConfigError, Table, resolve_path
+from .._validate import ConfigError, Table, resolve_path, where
 from ..io.files import read_toml
-from ..setup import LOAD_MODELS
+from ..setup import LOAD_MODELS, load_gains_file
 from ..uncertainty import CONTROLLER_MODELS, UncertaintySpec, load_spec, parse_spec
 
 
@@ -48,19 +47,15 @@ FIELDS = tuple(f.name for f in dataclasses.fields(SweepConfig) if f.name != "sou
 
 def _gains(t: Table, base: Any) -> dict[str, float]:
     """A table of gain overrides, or the path of a JSON file with a top-level ``gains`` table
-    (``best_gains.json`` of a tuning run), relative to the config."""
+    (``best_gains.json`` of a tuning run, ``jaxcool.setup.load_gains_file``), relative to the
+    config."""
     v = t.get("gains", {})
     if isinstance(v, str):
         gp = Path(resolve_path(v, base, suffixes=("",)))
-        if not gp.is_file():
-            raise t.fail("gains", f": file not found: '{gp}'")
         try:
-            doc = json.loads(gp.read_text())
-        except json.JSONDecodeError as e:
-            raise t.fail("gains", f": '{gp}' is not valid JSON: {e}") from None
-        if not isinstance(doc, dict) or not isinstance(doc.get("gains"), dict):
-            raise t.fail("gains", f": '{gp}' has no top-level \"gains\" table")
-        v = doc["gains"]
+            v = load_gains_file(gp, name=where(t.source, "gains")).gains
+        except ValueError as e:
+            raise t.error(str(e)) from None
     g = Table(v, t.source, "gains", error=t.error)
     return {k: g.number(k) for k in g.data}
 
