@@ -22,6 +22,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from collections.abc import Mapping
 from pathlib import Path
@@ -193,8 +194,6 @@ class GainsFile:
 def load_gains_file(path: str | Path, name: str = "--gains") -> GainsFile:
     """Read a JSON file with a top-level ``gains`` table (what ``jaxcool tune`` writes as
     ``best_gains.json``); errors name the file and what is wrong (``ValueError``)."""
-    import json
-
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"{name} {str(p)!r}: file not found")
