@@ -8,7 +8,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from ._stiff import ros2_steps, rosenbrock_euler_steps
+from ._stiff import exp_euler_steps, implicit_euler_steps, ros2_steps, rosenbrock_euler_steps
 
 _tm = jax.tree_util.tree_map
 
@@ -57,5 +57,7 @@ SOLVERS: dict[str, Callable[..., Any]] = {
     "rk4": rk4_steps,
     "rosenbrock-euler": rosenbrock_euler_steps,
     "ros2": ros2_steps,
+    "exp-euler": exp_euler_steps,
+    "implicit-euler": implicit_euler_steps,
 }
-PLANT_AWARE: frozenset[str] = frozenset({"rosenbrock-euler", "ros2"})
+PLANT_AWARE: frozenset[str] = frozenset({"rosenbrock-euler", "ros2", "exp-euler", "implicit-euler"})

@@ -43,8 +43,9 @@ class SimConfig:
     """Static simulation settings (changing them recompiles).
 
     ``control_dt``: controller sample period [s], the one source of the period (controllers
-    receive it at every call); ``solver``: the integrator (``jaxcool.SOLVERS``: ``rk4``, ...);
-    ``substeps``: its sub-steps per sample (None: the plant's default sub-step); ``save_every``:
+    receive it at every call); ``solver``: the integrator (``jaxcool.SOLVERS``: ``rk4``, ...;
+    None: the plant's ``default_solver``); ``substeps``: its sub-steps per sample (None: the
+    plant's default sub-step for that solver, ``n_substeps``); ``save_every``:
     keep every N-th sample in the trajectory; ``noise``: add sensor noise; ``noise_sigma``: its
     standard deviation (sensor units); ``checkpoint``: rematerialise each saved block in reverse
     mode (bounded memory); ``soft_peak_tau``: temperature [K] of the smooth peak error
@@ -58,10 +59,11 @@ class SimConfig:
     noise_sigma: float = PAPER_NOISE_SIGMA
     checkpoint: bool = True
     soft_peak_tau: float = 0.05
-    solver: str = "rk4"
-    #: Re-integrate the first sample of every saved block at half the step and flag the run
+    solver: str | None = None
+    #: Re-integrate the first sample of every saved block (RK4: at half the step; a stiff
+    #: solver: by RK4 at the plant's ``default_dt``) and flag the run
     #: ``Outcome.UNTRUSTED_STEP`` where the two disagree (``docs/solvers.md`` §4); costs one
-    #: doubled sample per ``save_every`` samples. The states and metrics are unchanged.
+    #: extra sample per ``save_every`` samples. The states and metrics are unchanged.
     trust_check: bool = True
 
     def __post_init__(self) -> None:
@@ -75,13 +77,21 @@ class SimConfig:
             raise ValueError(f"noise_sigma = {self.noise_sigma!r} must be finite and >= 0")
         if not (math.isfinite(self.soft_peak_tau) and self.soft_peak_tau > 0):
             raise ValueError(f"soft_peak_tau = {self.soft_peak_tau!r} K must be finite and > 0")
-        if self.solver not in SOLVERS:
+        if self.solver is not None and self.solver not in SOLVERS:
             raise ValueError(f"solver = {self.solver!r}; valid: {', '.join(SOLVERS)}")
 
+    def solver_name(self, plant: Plant) -> str:
+        """The integrator of a run: ``solver``, or the plant's ``default_solver`` if None."""
+        return plant.default_solver if self.solver is None else self.solver
+
     def n_substeps(self, plant: Plant) -> int:
+        """Sub-steps per sample: ``substeps``, or (None) as many as the plant's default
+        sub-step for the run's solver needs: ``default_dt`` for an explicit solver,
+        ``stiff_dt`` for a stiff one (``PLANT_AWARE``). The one rule for defaults."""
         if self.substeps is not None:
             return self.substeps
-        return max(1, math.ceil(self.control_dt / plant.default_dt - 1e-9))
+        dt = plant.stiff_dt if self.solver_name(plant) in PLANT_AWARE else plant.default_dt
+        return max(1, math.ceil(self.control_dt / dt - 1e-9))
 
 
 @pytree_dataclass
@@ -282,11 +292,25 @@ def simulate(
     n_blocks, rem = divmod(n, config.save_every)
     settle = jnp.asarray(scenario.settle, dtype)
     sigma = config.noise_sigma * jnp.asarray(noise_scale, dtype) if config.noise else None
-    solve = SOLVERS[config.solver]
-    if config.solver in PLANT_AWARE:
+    solver = config.solver_name(plant)
+    solve = SOLVERS[solver]
+    if solver in PLANT_AWARE:
         solve = functools.partial(solve, storage=lambda s: plant.stored_energy(s, params),
                                   scale=plant.state_scale(params))  # fmt: skip
     trust_tol = plant.trust_tolerance(params)
+    # The trust check's second integration of a sample: a stiff solver against the plant's
+    # explicit reference (RK4 at ``default_dt``: its error at 5 ms is not O(h) on every plant,
+    # so its own half step can agree with it while both are wrong, docs/solvers.md §4); RK4
+    # against itself at half the step.
+    if solver in PLANT_AWARE:
+        m_fine = max(1, math.ceil(config.control_dt / plant.default_dt - 1e-9))
+
+        def fine_solve(f: Any, t: Any, y: Any) -> Any:
+            return SOLVERS["rk4"](f, t, y, Ts / m_fine, m_fine)
+    else:
+
+        def fine_solve(f: Any, t: Any, y: Any) -> Any:
+            return solve(f, t, y, dt / 2, 2 * m)
 
     def sample(c: _Carry, k: Any, check: bool = False) -> tuple[_Carry, _Record]:
         """One control sample k: measure, control, hold, integrate, account; ``check``: also
@@ -302,7 +326,7 @@ def simulate(
         finite = _all_finite((new_state, new_quad))
         ok = finite & plant.within_bounds(new_state, params)
         if check:
-            fine = solve(f, cs.t, (c.state, c.quad), dt / 2, 2 * m)
+            fine = fine_solve(f, cs.t, (c.state, c.quad))
             ratio = disagreement((c.state, c.quad), (new_state, new_quad), fine, trust_tol,
                                  lambda s: plant.stored_energy(s, params), Ts)  # fmt: skip
             untrusted = ok & (c.first_bad < 0) & ~(ratio <= 1.0)  # NaN reads as untrusted
@@ -345,10 +369,13 @@ def simulate(
 
     state0 = plant.init_state(params, scenario.init, dtype)
     z = jnp.zeros((), dtype)
+    # A stiff solver on a plant it was not validated on is untrusted from the start.
+    flagged = solver in PLANT_AWARE and not plant.stiff_validated
     carry0 = _Carry(state=state0, quad=Flows(z, z, z, z),
                     cstate=controller.init_state(model, gains, dtype), acc=init_accumulator(dtype),
-                    outcome=jnp.asarray(Outcome.SOUND, jnp.int32),
-                    first_bad=jnp.asarray(-1, jnp.int32), trust=z)  # fmt: skip
+                    outcome=jnp.asarray(Outcome.UNTRUSTED_STEP if flagged else Outcome.SOUND,
+                                        jnp.int32),
+                    first_bad=jnp.asarray(0 if flagged else -1, jnp.int32), trust=z)  # fmt: skip
     carry, rec = jax.lax.scan(block, carry0, jnp.arange(n_blocks))
     if rem:
 

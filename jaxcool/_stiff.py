@@ -90,6 +90,26 @@ def _euler_step(F: Callable, z: Any, h: Any, nz: int) -> tuple[Any, Any]:
     return dz, h * (r[nz:] + jac[nz:] @ dz)
 
 
+#: Newton iterations of the implicit Euler step (the first is the linearly implicit step).
+_NEWTON_ITERATIONS = 2
+
+
+def _implicit_euler_step(F: Callable, z: Any, h: Any, nz: int) -> tuple[Any, Any]:
+    """Backward Euler, dz = h F(z + dz), by a fixed number of Newton iterations from dz = 0;
+    the first iteration is the linearly implicit step, the next re-linearise at its end. On a
+    piecewise-linear term (the make-up valve's max(-P_L, 0)) the end point's Jacobian is on
+    the side the step ends on, so a step across the kink lands on the right branch, where the
+    linearly implicit step keeps the slope of the side it started on. dq = h G(z + dz)."""
+    dz, dq = _euler_step(F, z, h, nz)
+    eye = jnp.eye(nz, dtype=z.dtype)
+    for _ in range(_NEWTON_ITERATIONS - 1):
+        jac, r = jax.jacfwd(lambda w: (F(w),) * 2, has_aux=True)(z + dz)
+        delta = jnp.linalg.solve(eye - h * jac[:nz], h * r[:nz] - dz)
+        dz = dz + delta
+        dq = h * (r[nz:] + jac[nz:] @ delta)
+    return dz, dq
+
+
 #: ROS2's gamma (Verwer et al. 1999): 1 + 1/sqrt(2) makes it L-stable.
 _ROS2_GAMMA = 1.0 + 0.5**0.5
 
@@ -109,6 +129,58 @@ def _ros2_step(F: Callable, z: Any, h: Any, nz: int) -> tuple[Any, Any]:
     return 0.5 * h * (3.0 * k1 + k2), 0.5 * h * (3.0 * k1q + k2q)
 
 
+#: Squarings the fixed-cost matrix exponential may apply: its scaled argument has an inf-norm
+#: <= _EXPM_THETA for ||hJ|| up to _EXPM_THETA * 2**_EXPM_MAX_SQUARINGS (~4e3; the stiffest
+#: hydraulic mode at a 5 ms step is ~95).
+_EXPM_MAX_SQUARINGS = 14
+_EXPM_THETA = 0.25
+#: Taylor degree on the scaled argument: 0.25**11 / 11! ~ 6e-15, float64 rounding.
+_EXPM_DEGREE = 10
+
+
+def _expm(A: Any) -> Any:
+    """exp(A) by scaling and squaring of a Taylor polynomial at fixed cost: no value-dependent
+    control flow (the squarings not needed are ``where``-selected identities), so it vmaps and
+    differentiates (forward and reverse) like any matmul chain."""
+    dtype = A.dtype
+    norm = jnp.max(jnp.sum(jnp.abs(A), axis=1))
+    s = jnp.clip(jnp.ceil(jnp.log2(jnp.maximum(norm, 1e-30) / _EXPM_THETA)), 0,
+                 _EXPM_MAX_SQUARINGS)  # fmt: skip
+    s = jax.lax.stop_gradient(s)
+    As = A * jnp.exp2(-s).astype(dtype)
+    eye = jnp.eye(A.shape[0], dtype=dtype)
+    E = eye + As / _EXPM_DEGREE
+    for k in range(_EXPM_DEGREE - 1, 0, -1):  # Horner: I + As/1 (I + As/2 (...))
+        E = eye + (As @ E) / k
+
+    def square(E: Any, i: Any) -> tuple[Any, None]:
+        return jnp.where(i < s, E @ E, E), None
+
+    E, _ = jax.lax.scan(square, E, jnp.arange(_EXPM_MAX_SQUARINGS, dtype=dtype))
+    return E
+
+
+def _exp_euler_step(F: Callable, z: Any, h: Any, nz: int) -> tuple[Any, Any]:
+    """Exponential Rosenbrock-Euler: dw = h phi1(h J) F(w) on the augmented w = (z, q), from
+    one exponential of [[h J, h F], [0, 0]] (its last column holds h phi1(h J) F). Exact on the
+    linearisation, so a lightly damped (omega, P_L) oscillation is neither damped nor shifted
+    by the step, whatever h (the linearly implicit step damps it at h omega_h ~ 1.8)."""
+    jac, r = jax.jacfwd(lambda w: (F(w),) * 2, has_aux=True)(z)
+    n = r.shape[0]
+    A = jnp.zeros((n + 1, n + 1), z.dtype)
+    A = A.at[:n, :nz].set(h * jac).at[:n, n].set(h * r)
+    d = _expm(A)[:n, n]
+    return d[:nz], d[nz:]
+
+
+def exp_euler_steps(f: Callable[[Any, Any], Any], t0: Any, y0: Any, dt: Any, n: int, *,
+                    storage: Callable[[Any], Any], scale: Any) -> Any:  # fmt: skip
+    """``n`` exponential Rosenbrock-Euler steps (order 2 with the exact Jacobian, exact on
+    linear systems, one Jacobian and one exponential per step); arguments as
+    ``rosenbrock_euler_steps``."""
+    return _scan_steps(_exp_euler_step, f, t0, y0, dt, n, storage, scale)
+
+
 def rosenbrock_euler_steps(f: Callable[[Any, Any], Any], t0: Any, y0: Any, dt: Any, n: int, *,
                            storage: Callable[[Any], Any], scale: Any) -> Any:  # fmt: skip
     """``n`` linearly implicit Euler steps of ``dt`` from ``(t0, y0)``, ``y0 = (state, quad)``.
@@ -126,6 +198,13 @@ def rosenbrock_euler_steps(f: Callable[[Any, Any], Any], t0: Any, y0: Any, dt: A
     (state, quad), whose quadrature rows have zero eigenvalues. Order 1, L-stable.
     """
     return _scan_steps(_euler_step, f, t0, y0, dt, n, storage, scale)
+
+
+def implicit_euler_steps(f: Callable[[Any, Any], Any], t0: Any, y0: Any, dt: Any, n: int, *,
+                         storage: Callable[[Any], Any], scale: Any) -> Any:  # fmt: skip
+    """``n`` backward Euler steps (``_NEWTON_ITERATIONS`` Newton iterations each, exact
+    Jacobian); arguments as ``rosenbrock_euler_steps``. Order 1, L-stable."""
+    return _scan_steps(_implicit_euler_step, f, t0, y0, dt, n, storage, scale)
 
 
 def ros2_steps(f: Callable[[Any, Any], Any], t0: Any, y0: Any, dt: Any, n: int, *,

@@ -82,8 +82,20 @@ class Plant(abc.ABC):
     """Base class; subclasses are frozen dataclasses."""
 
     name: ClassVar[str]
-    #: default integrator sub-step [s] (chosen from the stiffest mode; see each plant)
+    #: The integrator ``simulate`` uses when ``SimConfig.solver`` is None (a key of
+    #: ``jaxcool.SOLVERS``), and its sub-step [s] when ``SimConfig.substeps`` is None: the
+    #: fastest configuration measured to meet the accuracy targets on this plant
+    #: (``docs/solvers.md`` §7). ``default_dt`` is also the sub-step of any explicit solver.
+    default_solver: ClassVar[str] = "rk4"
     default_dt: ClassVar[float]
+    #: Sub-step [s] of a stiff (``PLANT_AWARE``) solver picked without ``substeps``: two steps
+    #: per 5 ms sample (``docs/solvers.md`` §5).
+    stiff_dt: ClassVar[float] = 2.5e-3
+    #: Whether the stiff solvers were measured to meet the accuracy targets on this plant. On
+    #: a plant where they were not (and where the trust check cannot see the miss, because
+    #: the error accumulates over many samples), every run of a stiff solver is reported
+    #: ``Outcome.UNTRUSTED_STEP`` from sample 0 (``docs/solvers.md`` §4).
+    stiff_validated: ClassVar[bool] = False
 
     @abc.abstractmethod
     def init_state(self, params: PlantParams, init: InitialState, dtype: Any) -> PlantState:
