@@ -189,7 +189,7 @@ def test_defaults_come_from_the_plant():
     accuracy and trust tests here run the defaults)."""
     cfg = jc.SimConfig()
     assert cfg.solver is None and cfg.substeps is None
-    for name, m in (("hydraulic", 20), ("hydraulic+valves", 20), ("paper", 5)):
+    for name, m in (("hydraulic", 40), ("hydraulic+valves", 40), ("paper", 5)):
         plant = jc.get_plant(name)
         assert cfg.solver_name(plant) == plant.default_solver == "rk4"
         assert cfg.n_substeps(plant) == m, name
@@ -222,9 +222,9 @@ def _tuning_gradient(solver, m):
     return float(jax.jvp(cost, (0.0,), (1.0,))[1])
 
 
-@pytest.mark.parametrize("solver, m", [("rk4", None), ("implicit-euler", 1)])
+@pytest.mark.parametrize("solver, m", [("rk4", 20), ("implicit-euler", 1)])
 def test_tuning_gradient_within_1pc_of_the_reference(solver, m):
-    """The default (RK4-20) and the fast solver's tuning gradient within 1 % of RK4-40's."""
+    """RK4 at 20 sub-steps and the fast solver: tuning gradient within 1 % of RK4-40's."""
     g_ref, g = _tuning_gradient("rk4", 40), _tuning_gradient(solver, m)
     assert abs(g - g_ref) <= 1e-2 * abs(g_ref), (g, g_ref)
 

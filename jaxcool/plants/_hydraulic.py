@@ -4,8 +4,8 @@ States T_e, T_r, omega_p, omega_f, P_Lp, P_Lf. This is the physical plant: the v
 sets the flow into the motor, the load pressure follows from the oil's compressibility (7), and
 the pressure drives the motor (8). Its motor-port power P_L * Q_L is what Remark 3 measures.
 
-Sub-step (default 0.25 ms, 20 RK4 steps per 5 ms sample, since the solver study of
-docs/solvers.md §5; it was 0.125 ms, 40 per sample, whose reasoning follows): the stiffest modes are the load-pressure
+Sub-step (default 0.125 ms, 40 per 5 ms sample; 0.25 ms was measured and rejected,
+docs/solvers.md §5: a motor starting from rest is past RK4's limit there): the stiffest modes are the load-pressure
 modes of (7). Linearised, their rate is (2 beta / V_t) dQ/dP_L: about 800 1/s (pump) and
 1700 1/s (fan) at full opening in normal operation, but it grows as P_L approaches P_S (a motor
 starting from rest or stalled with its valve open); the regularised orifice root bounds it at
@@ -46,9 +46,10 @@ def motor_rhs(omega: Any, P_L: Any, x: Any, motor: MotorParams) -> tuple[Any, An
 @dataclasses.dataclass(frozen=True)
 class HydraulicPlant(Plant):
     name = "hydraulic"
-    #: RK4 at 0.25 ms meets every accuracy target against 0.0625 ms on every scenario and
-    #: controller measured (docs/solvers.md §5), at half the cost of 0.125 ms.
-    default_dt = 2.5e-4
+    #: not 0.25 ms: there RK4 is past its stability limit when a motor starts from rest
+    #: (|lambda dt| = 4.75 > 2.78): cold-start with pwm misses the speed target by 11 % and
+    #: backstepping-paper runs are flagged at sample 0 (docs/solvers.md §5)
+    default_dt = 1.25e-4
     stiff_validated = True
 
     def init_state(self, params: PlantParams, init: Any, dtype: Any) -> PlantState:

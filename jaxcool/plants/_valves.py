@@ -17,9 +17,11 @@ empirical relationships" do: at the calibration drop dP_cal the steady spool bal
 F_s(i) = (k_val + 2 C_d w cos(theta) dP_cal) x gives i, and V = R i (clipped to [0, V_max]).
 Away from dP_cal the realized opening differs from X; the controllers do not see these dynamics.
 
-Sub-step (default 0.25 ms since docs/solvers.md §5, as the hydraulic plant, whose
-load-pressure modes are the stiffest here too): the spool's mode sqrt((k_val + flow stiffness)/m_s) reaches ~620 rad/s with the fan
-valve and the coil's R/L is 500 1/s, both well inside RK4's limit at this step (|lambda dt| < 0.2).
+Sub-step (default 0.125 ms, as the hydraulic plant, whose load-pressure modes are the stiffest
+here too; RK4 at 0.25 ms is also 2 % off in P_sys on paper-fig3 with the corrected
+backstepping, docs/solvers.md §5): the spool's mode sqrt((k_val + flow
+stiffness)/m_s) reaches ~620 rad/s with the fan valve and the coil's R/L is 500 1/s, both well
+inside RK4's limit at this step (|lambda dt| < 0.1).
 """
 
 from __future__ import annotations
@@ -83,7 +85,10 @@ def valve_rhs(s: ValveState, V: Any, P_L: Any, motor: MotorParams) -> tuple[Valv
 @dataclasses.dataclass(frozen=True)
 class ValvePlant(HydraulicPlant):
     name = "hydraulic+valves"
-    default_dt = 2.5e-4  # as the hydraulic plant's (docs/solvers.md §5)
+    #: not 0.25 ms: there RK4 is 2 % off in P_sys and 6 % in speed on paper-fig3 with
+    #: backstepping, noise on, where 0.125 ms is 0.07 % and 0.6 % off (against 0.03125 ms),
+    #: besides the hydraulic plant's start from rest (docs/solvers.md §5)
+    default_dt = 1.25e-4
     #: The stiff solvers at 1-2 steps per sample miss the speed target by 18-21 % here, with
     #: noise off too (the spool's ~620 rad/s mode is not resolved at 2.5-5 ms), and per
     #: sample they agree with RK4 (docs/solvers.md §5): flagged, not trusted.
