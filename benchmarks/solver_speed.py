@@ -18,6 +18,7 @@ import argparse
 import dataclasses
 import json
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -200,7 +201,7 @@ def main(argv=None) -> int:
     lines = [
         "# Solver speed (float64, noise on, hydraulic, backstepping, paper-test2)",
         "",
-        f"Command: `python benchmarks/solver_speed.py {' '.join(argv or [])}`; "
+        f"Command: `python benchmarks/solver_speed.py {' '.join(sys.argv[1:] if argv is None else argv)}`; "
         f"devices {res['devices']}; load {res['load_start']} -> {res['load_end']}",
         "",
     ]
