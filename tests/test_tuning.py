@@ -183,7 +183,9 @@ def test_cli_tune_writes_results_and_bad_config_exits_2(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["tune", "--config", str(cfgfile), "--out", str(out), "--no-progress"]) == 0
     best = json.loads((out / "best_gains.json").read_text())
-    assert set(best["gains"]) == {"K_P", "K_I", "K_D"}
+    # every gain of the controller, tuned or not, so `--gains FILE` reruns exactly this law
+    assert set(best["gains"]) == {f.name for f in dataclasses.fields(jc.controllers.PIDGains)}
+    assert best["gains"]["tau_T"] == 0.0  # not tuned (off at 0), kept at its value
     for f in ("history.csv", "cost_history.png", "tuned_vs_initial.png", "config.toml"):
         assert (out / f).exists(), f
     assert "gains:" in capsys.readouterr().out
