@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .files import save_png  # noqa: E402
-from .plots import legend_outside  # noqa: E402
+from .plots import legend_outside, moving_mean  # noqa: E402
 
 
 def plot_cost_history(rows: list[dict[str, Any]], path: Path) -> None:
@@ -58,13 +58,12 @@ def plot_tuned_vs_initial(curves: dict[str, list[dict[str, Any]]], settles: list
             t, P = c["t"], c["power"]
             ax[0, i].plot(t, c["T_e"], style, label=f"$T_e$ {lab}")
             # the instantaneous power swings by +-500 W with the sensor noise; show a 5 s mean
-            w = max(1, min(len(P), int(round(5.0 / c["save_dt"]))))
-            ax[1, i].plot(t[w - 1:], np.convolve(P, np.ones(w) / w, "valid"), style, lw=1,
-                          label=lab)  # fmt: skip
+            ax[1, i].plot(t, moving_mean(P, round(5.0 / c["save_dt"])), style, lw=1, label=lab)
         ax[0, i].plot(t, c["T_ed"], "k:", lw=1, label="$T_{ed}$")
         ax[0, i].axvline(settles[i], color="grey", lw=0.5)
         ax[0, i].set_title(names[i], fontsize=9)
         ax[0, i].set_ylabel("temperature [K]")
+        ax[0, i].ticklabel_format(axis="y", useOffset=False)  # kelvin, not 3.22e2 + offsets
         legend_outside(ax[0, i])
         ax[1, i].set_ylabel("hydraulic power, 5 s mean [W]")
         ax[1, i].set_xlabel("time [s]")
