@@ -22,7 +22,7 @@ class Outcome(enum.IntEnum):
     arrays stay finite; its metrics describe that frozen run and must not be trusted.
     """
 
-    SOUND = 0  #: every step finite and within the physical bounds
+    SOUND = 0  #: every step finite, within the physical bounds and trusted
     NONFINITE = 1  #: a step produced NaN or inf
     OUT_OF_BOUNDS = 2  #: a step left the physical bounds (``Plant.within_bounds``): blown up
     #: the trust check (``SimConfig.trust_check``, ``docs/solvers.md`` §4) found a sample
@@ -128,7 +128,7 @@ def status(traj: Any) -> dict[str, Any]:
     """Per-trajectory health (arrays under vmap).
 
     ``outcome``: the ``jaxcool.Outcome`` code (0 sound, 1 non-finite, 2 out of the physical
-    bounds); ``sound``: outcome 0, the run can be trusted; ``finite``: no step produced NaN or
+    bounds, 3 an untrusted step); ``sound``: outcome 0, the run can be trusted; ``finite``: no step produced NaN or
     inf (a run that blew up within floating-point range is finite but not sound);
     ``first_bad_sample``: the control sample where the run stopped being sound, -1 if none;
     ``guard_samples``, ``saturated_samples``: samples where a controller guard, or any actuator

@@ -130,7 +130,7 @@ class Trajectory:
 
     @property
     def sound(self) -> Any:
-        """Whether every step was finite and within the physical bounds."""
+        """Whether every step was finite, within the physical bounds and trusted."""
         return self.outcome == Outcome.SOUND
 
 

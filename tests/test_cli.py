@@ -149,6 +149,9 @@ def test_verdict_sound_saturated_failed():
     assert ok and "saturated 100 % of samples" in v
     v, ok = verdict({"outcome": 1, "first_bad_sample": 200}, 0.0, 5e-3)
     assert not ok and "FAILED" in v and "sample 200" in v and "t = 1 s" in v
+    # an untrusted run is not frozen: its verdict must not say so
+    v, ok = verdict({"outcome": 3, "first_bad_sample": 200}, 0.0, 5e-3)
+    assert not ok and v.startswith("UNTRUSTED") and "t = 1 s" in v and "frozen" not in v
     v, ok = verdict({"outcome": 2, "first_bad_sample": 3}, 0.0)
     assert not ok and "physical bounds" in v
 
@@ -227,3 +230,4 @@ def test_sweep_takes_a_gains_file(tmp_path):
     cfg = tomllib.loads((out / "config.toml").read_text())
     assert cfg["controller"] == "backstepping"
     assert cfg["gains"]["K_e"] == 7000.0 and cfg["gains"]["tau_T"] == 1.0
+
