@@ -12,7 +12,7 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from .._pytree import pytree_dataclass
+from .._pytree import pytree_dataclass, replace
 
 
 @pytree_dataclass
@@ -50,9 +50,8 @@ def filter_temperatures(meas: Any, s: FilteredTemperatures, tau: Any, dt: float
 
     T_e, T_r, T_inf = step(s.T_e, meas.T_e), step(s.T_r, meas.T_r), step(s.T_inf, meas.T_inf)
     new = FilteredTemperatures(T_e=T_e, T_r=T_r, T_inf=T_inf, started=jnp.ones_like(s.started))
-    out = type(meas)(**{**{f: getattr(meas, f) for f in ("omega_p", "omega_f", "P_Lp", "P_Lf")},
-                        "T_e": jnp.where(on, T_e, meas.T_e), "T_r": jnp.where(on, T_r, meas.T_r),
-                        "T_inf": jnp.where(on, T_inf, meas.T_inf)})  # fmt: skip
+    out = replace(meas, T_e=jnp.where(on, T_e, meas.T_e), T_r=jnp.where(on, T_r, meas.T_r),
+                  T_inf=jnp.where(on, T_inf, meas.T_inf))
     return out, new
 
 
