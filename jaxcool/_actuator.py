@@ -11,6 +11,8 @@ from typing import Any
 
 import jax.numpy as jnp
 
+from ._motor import reachable_speed
+
 
 def clip_opening(X: Any) -> tuple[Any, Any]:
     """Valve opening X = x/x_m limited to [0, 1]; returns (clipped, acted)."""
@@ -19,12 +21,15 @@ def clip_opening(X: Any) -> tuple[Any, Any]:
 
 
 def clip_pump_target(omega: Any, params: Any) -> tuple[Any, Any]:
-    """Pump speed target limited to [omega_po, omega_p_max] [rad/s]."""
-    oc = jnp.clip(omega, params.omega_po, params.omega_p_max)
-    return oc, (omega < params.omega_po) | (omega > params.omega_p_max)
+    """Pump speed target limited to [omega_po, the pump's hardware limit] [rad/s]: its rating
+    omega_p_max, or the lower speed its supply can drive (``reachable_speed``)."""
+    top = jnp.maximum(reachable_speed(params.omega_p_max, params.pump), params.omega_po)
+    oc = jnp.clip(omega, params.omega_po, top)
+    return oc, (omega < params.omega_po) | (omega > top)
 
 
 def clip_fan_target(omega: Any, params: Any) -> tuple[Any, Any]:
-    """Fan speed target limited to [0, omega_f_max] [rad/s]."""
-    oc = jnp.clip(omega, 0.0, params.omega_f_max)
-    return oc, (omega < 0.0) | (omega > params.omega_f_max)
+    """Fan speed target limited to [0, the fan's hardware limit] [rad/s] (as the pump's)."""
+    top = reachable_speed(params.omega_f_max, params.fan)
+    oc = jnp.clip(omega, 0.0, top)
+    return oc, (omega < 0.0) | (omega > top)

@@ -98,7 +98,9 @@ def metrics(traj: Any) -> dict[str, Any]:
     ``eta_ess_K``: max |T_ed - T_e| after the scenario's settling time; ``mean_abs_error_K``,
     ``rms_error_K``, ``peak_error_K``: over the whole run (the ``_settled`` variants after the
     settling time); ``p_sys_W``: Remark 3, the mean of P_Lp Q_Lp + P_Lf Q_Lf over the whole run
-    (``p_sys_settled_W`` after settling); ``energy_J``: its integral; ``saturation_fraction``: the
+    (``p_sys_settled_W`` after settling); ``energy_J``: its integral; ``p_motoring_W``: the mean
+    of max(P_L Q_L, 0) per motor, summed (braking is not recovered energy);
+    ``p_supply_W``: the mean of P_S Q_S drawn from the two supplies (valve throttling included); ``saturation_fraction``: the
     fraction of control samples at which an actuator limit acted; ``soft_peak_K``: the smooth
     peak of ``soft_peak`` (differentiable, below ``eta_ess_K``).
     """
@@ -117,6 +119,8 @@ def metrics(traj: Any) -> dict[str, Any]:
         "p_sys_settled_W": acc.hyd_energy_s / (n_s * traj.control_dt),
         "p_pump_W": traj.quad.hyd_p / T,
         "p_fan_W": traj.quad.hyd_f / T,
+        "p_motoring_W": (traj.quad.mot_p + traj.quad.mot_f) / T,
+        "p_supply_W": (traj.quad.sup_p + traj.quad.sup_f) / T,
         "energy_J": energy,
         "saturation_fraction": acc.sat / acc.n,
         "guard_fraction": acc.guard / acc.n,

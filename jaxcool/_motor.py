@@ -41,3 +41,32 @@ def valve_flow(x: Any, P_L: Any, motor: MotorParams) -> Any:
 def steady_pressure(omega: Any, motor: MotorParams) -> Any:
     """Load pressure that holds ``omega`` constant: (B_m omega + T_L) / D_m [Pa] (eq. 8)."""
     return (motor.B_m * omega + load_torque(omega, motor)) / motor.D_m
+
+
+def flow_cap(omega_max: Any, motor: MotorParams) -> Any:
+    """The flow regulator's setting [m^3/s]: the motor's flow D_m omega + C_im P_L at its rated
+    speed ``omega_max`` and rated (steady) load, so that no opening drives it faster
+    (docs/model.md §3.8)."""
+    return motor.D_m * omega_max + motor.C_im * steady_pressure(omega_max, motor)
+
+
+#: Margin of ``reachable_speed`` below the closed form [-]: the closed form uses the plain
+#: orifice root, which passes ~1 % more flow near a small valve drop than ``orifice_root``.
+REACHABLE_MARGIN = 0.98
+
+
+def reachable_speed(omega_max: Any, motor: MotorParams) -> Any:
+    """The largest speed the drive holds [rad/s]: its rating ``omega_max`` (the flow
+    regulator's), or less where the supply cannot drive the load there (docs/model.md §3.8).
+
+    With the valve fully open the steady motor obeys D_m P_L = B_m w + T_L0 + T_L2 w^2 and
+    D_m w = C_d w_v x_m sqrt((P_S - P_L)/rho) (leakage neglected), so its top speed solves
+    (T_L2 + D_m^3 rho / (C_d w_v x_m)^2) w^2 + B_m w + T_L0 - D_m P_S = 0. A fan-law pump at the
+    bench's 3.45 MPa tops out at 112.9 rad/s (111.8 simulated), below its 150 rad/s rating.
+    """
+    k = motor.C_d * motor.w * motor.x_m
+    a = motor.T_L2 + motor.D_m**3 * motor.rho / (k * k)
+    c = motor.T_L0 - motor.D_m * motor.P_S  # < 0 when the supply can turn the motor at all
+    disc = motor.B_m * motor.B_m - 4.0 * a * c
+    top = 2.0 * (-c) / (motor.B_m + jnp.sqrt(jnp.maximum(disc, 0.0)))  # the positive root
+    return jnp.minimum(omega_max, REACHABLE_MARGIN * jnp.maximum(top, 0.0))

@@ -68,11 +68,43 @@ class MotorParams:
     P_L_paper: Any  # load pressure prescribed on the `paper` plant (held constant) [Pa]
     # Anti-cavitation (make-up) check valve from tank to the motor inlet: flow G_cv * max(-P_L, 0)
     # [m^3/(s*Pa)]. Every fan drive has one: without it a closing valve locks a spinning motor
-    # hydraulically (P_L -> -75 MPa seen). Its conductance is limited, not realistic: the mode
-    # (2 beta / V_t) G_cv must stay inside RK4's limit (7.5e3 1/s for the bench fan), so P_L
-    # floors at about -D_m omega / G_cv (-1.4 MPa for the fan at 150 rad/s), not at ~-0.1 MPa.
+    # hydraulically (P_L -> -75 MPa seen). P_L floors at about -D_m omega / G_cv. Its mode
+    # (2 beta / V_t) G_cv must stay inside RK4's limit at the 0.125 ms sub-step (docs/model.md
+    # §3.5): the bench sets it per motor (``bench``); this default is the old, limited value.
     G_cv: Any = 2.0e-10
     valve: ValveParams = dataclasses.field(default_factory=ValveParams)
+
+
+@pytree_dataclass
+class SensorParams:
+    """Temperature and pressure sensors (docs/model.md §7.4).
+
+    Each temperature sensor (T_e, T_r, T_inf) is a first-order lag of time constant ``tau_T``
+    integrated with the plant, plus a constant bias; ``tau_T = 0`` reads the true temperature
+    (the paper's ideal sensors). The pressure transducers get white noise of ``sigma_P`` when
+    the run has sensor noise.
+    """
+
+    tau_T: Any = 2.5  # temperature-sensor time constant [s]: a thermistor in a thermowell
+    bias_Te: Any = 0.0  # constant error of the T_e sensor [K]
+    bias_Tr: Any = 0.0  # constant error of the T_r sensor [K]
+    bias_Tinf: Any = 0.0  # constant error of the ambient sensor [K]
+    sigma_P: Any = 1.0e4  # pressure-transducer noise, standard deviation [Pa]
+
+
+@pytree_dataclass
+class RadiatorParams:
+    """The bounded (NTU) radiator of the physical plants (docs/model.md §1.5).
+
+    The coolant capacity rate is M1 omega_p; the air's is c_air omega_f plus ram air
+    Q_o / dT_o; the radiator node rejects eps_a C_a (T_r - T_inf) with
+    eps_a = 1 - exp(-UA_a / C_a), UA_a = UA (C_a / (c_air omega_f_max))^n_air.
+    """
+
+    c_air: Any = 1010.0 * 1.18 * 42.0 / 60.0 / 200.0  # c_pa rho_a c_a [W/(K*rad/s)]: 4.171
+    UA: Any = 1756.0  # air-side conductance at the rated fan flow [W/K] (calibrated, 12 kW)
+    n_air: Any = 0.5  # exponent of UA on the air flow (air-side h ~ velocity^0.5) [-]
+    dT_o: Any = 20.0  # T_r - T_inf at which a scenario's ram-air heat Q_o is stated [K]
 
 
 @pytree_dataclass
@@ -93,6 +125,8 @@ class PlantParams:
     pump: MotorParams
     fan: MotorParams
     T_ref: Any = 320.0  # offset of the temperature states, numerics only (float32 accuracy) [K]
+    sensor: SensorParams = dataclasses.field(default_factory=SensorParams)
+    radiator: RadiatorParams = dataclasses.field(default_factory=RadiatorParams)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -137,7 +171,19 @@ RANGES: dict[str, tuple[str, tuple[float, float, bool, bool]]] = {
     "theta": ("rad", (0.0, math.pi / 2, False, True)),
     "V_max": ("V", _POS),
     "dP_cal": ("Pa", _POS),
+    "tau_T": ("s", _NONNEG),
+    "bias_Te": ("K", (-20.0, 20.0, False, False)),
+    "bias_Tr": ("K", (-20.0, 20.0, False, False)),
+    "bias_Tinf": ("K", (-20.0, 20.0, False, False)),
+    "sigma_P": ("Pa", _NONNEG),
+    "c_air": ("W/(K*rad/s)", _POS),
+    "UA": ("W/K", _POS),
+    "n_air": ("-", (0.0, 1.0, False, False)),
+    "dT_o": ("K", _POS),
 }
+#: Shortest temperature-sensor lag [s] other than 0 (ideal): a lag state faster than this would
+#: be the stiffest mode of the `paper` plant's 1 ms RK4 step (|lambda dt| < 2.78).
+TAU_T_MIN = 0.01
 
 
 def range_text(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
@@ -187,6 +233,12 @@ def validate_params(params: PlantParams) -> PlantParams:
             f"parameter 'omega_po' = {po.flat[0]:g} rad/s must be below "
             f"'omega_p_max' = {pmax.flat[0]:g} rad/s"
         )
+    tau = np.asarray(params.sensor.tau_T, dtype=float)
+    if np.any((tau > 0) & (tau < TAU_T_MIN)):
+        raise ValueError(
+            f"parameter 'sensor.tau_T' = {float(tau[(tau > 0) & (tau < TAU_T_MIN)].flat[0]):g} s "
+            f"is invalid: it must be 0 (an ideal sensor) or >= {TAU_T_MIN:g} s"
+        )
     for m in ("pump", "fan"):
         mp = getattr(params, m)
         if np.any(np.asarray(mp.P_L_paper) >= np.asarray(mp.P_S)):
@@ -199,6 +251,10 @@ def validate_params(params: PlantParams) -> PlantParams:
 
 # ---------------------------------------------------------------------------------------------
 # Bundled sets.
+
+#: The bench set's operating point at 12 kW [rad/s], where its quadratic load torques equal the
+#: printed constant ones (``jaxcool.setup.constant_loads`` converts between the two).
+QUADRATIC_NOMINAL_SPEED = {"pump": 42.0, "fan": 155.0}
 
 
 def bench() -> PlantParams:
@@ -217,8 +273,10 @@ def bench() -> PlantParams:
     pump = MotorParams(
         D_m=6.36e-6 / (2 * math.pi),  # 6.36 cm^3/rev gear motor (printed 1.01 cm^3/rad)
         B_m=9.5e-3,  # printed 0.95, read as N*cm*s/rad
-        T_L0=0.30,  # printed 30, read as N*cm (nomenclature)
-        T_L2=0.0,
+        # printed 30 N*cm (nomenclature) at the 12 kW point, as a centrifugal pump's T ~ omega^2
+        T_L0=0.0,
+        T_L2=0.30 / QUADRATIC_NOMINAL_SPEED["pump"] ** 2,
+        G_cv=1.0e-9,  # make-up valve: floor -D_m omega / G_cv = -0.15 MPa at 150 rad/s (§3.5)
         J=9.04e-5,  # printed 0.904 kg*cm^2
         V_t=1.19e-4,  # printed 1.19e5, read as mm^3 (119 cm^3)
         w=3.62e-3,  # printed 3.62, read as mm^2/mm
@@ -230,8 +288,10 @@ def bench() -> PlantParams:
     fan = MotorParams(
         D_m=11.65e-6 / (2 * math.pi),  # 11.65 cm^3/rev (printed 1.85 cm^3/rad)
         B_m=1.5e-3,  # revised: printed 5.31 gives > 1 kW of friction; ~36 W at 155 rad/s
-        T_L0=0.60,  # printed 60, read as N*cm
-        T_L2=0.0,
+        # printed 60 N*cm at the 12 kW point, as a fan's (fan law) T ~ omega^2
+        T_L0=0.0,
+        T_L2=0.60 / QUADRATIC_NOMINAL_SPEED["fan"] ** 2,
+        G_cv=4.0e-10,  # largest RK4-40 keeps stable: -0.70 MPa at 150 rad/s (docs/model.md §3.5)
         J=2.0e-2,  # ~0.4 m fan blade (GUESS; printed 1.13e-4 is a rotor's)
         V_t=3.68e-5,  # printed 3.68e4, read as mm^3
         w=3.62e-3,
@@ -273,7 +333,7 @@ def paper_printed() -> PlantParams:
     )  # fmt: skip
     return PlantParams(
         C_e=0.33e3, C_r=0.25e3, M1=4.18e3, M2=0.633e3, omega_po=35.0, omega_p_max=150.0,
-        omega_f_max=200.0, pump=pump, fan=fan,
+        omega_f_max=200.0, pump=pump, fan=fan, sensor=SensorParams(tau_T=0.0, sigma_P=0.0),
     )  # fmt: skip
 
 

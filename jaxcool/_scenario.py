@@ -21,8 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._params import check_value
-from .io.files import read_toml
 from ._pytree import pytree_dataclass, static_field
+from .io.files import read_toml
 
 
 @pytree_dataclass

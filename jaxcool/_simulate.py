@@ -33,9 +33,11 @@ from .plants._base import Flows, Plant, PlantState
 #: Sensor noise of the paper: band-limited white noise of power 1e-5 sampled at 5 ms, i.e. a
 #: variance of 1e-5 / 5e-3 = 2e-3 (sigma = 0.0447) in each sensor's unit (docs/model.md).
 PAPER_NOISE_SIGMA = math.sqrt(1e-5 / 5e-3)
-#: The measured channels that get noise (T_e, T_r, T_inf [K], omega_p, omega_f [rad/s]); the
-#: pressure transducers are taken as noise-free (the paper does not say which sensors are noisy).
+#: The measured channels that get the paper's noise (T_e, T_r, T_inf [K], omega_p, omega_f
+#: [rad/s]); the paper does not say which sensors are noisy. The pressure transducers get their
+#: own noise, ``SensorParams.sigma_P`` [Pa] (``PRESSURE_CHANNELS``).
 NOISY_CHANNELS = ("T_e", "T_r", "T_inf", "omega_p", "omega_f")
+PRESSURE_CHANNELS = ("P_Lp", "P_Lf")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,14 +149,20 @@ def _clamped(tree: Any) -> Any:
     return jax.tree_util.tree_map(lambda x: jnp.clip(x, -STATE_CLAMP, STATE_CLAMP), tree)
 
 
-def add_noise(meas: Measurement, key: Any, k: Any, sigma: Any) -> Measurement:
+def add_noise(meas: Measurement, key: Any, k: Any, sigma: Any,
+              sigma_P: Any = 0.0) -> Measurement:  # fmt: skip
     """``meas`` with the sensor noise of control sample ``k``: sigma * N(0, 1) on each of
-    ``NOISY_CHANNELS``, drawn from ``fold_in(key, k)``."""
+    ``NOISY_CHANNELS``, drawn from ``fold_in(key, k)``, and sigma_P [Pa] * N(0, 1) on each of
+    ``PRESSURE_CHANNELS``, drawn from ``fold_in(fold_in(key, k), 1)`` (so the other channels'
+    draws do not depend on it)."""
     dtype = jnp.asarray(meas.T_e).dtype
-    z = sigma * jax.random.normal(jax.random.fold_in(key, k), (len(NOISY_CHANNELS),), dtype)
-    return dataclasses.replace(
-        meas, **{name: getattr(meas, name) + z[i] for i, name in enumerate(NOISY_CHANNELS)}
-    )
+    key_k = jax.random.fold_in(key, k)
+    z = sigma * jax.random.normal(key_k, (len(NOISY_CHANNELS),), dtype)
+    zP = sigma_P * jax.random.normal(jax.random.fold_in(key_k, 1), (len(PRESSURE_CHANNELS),),
+                                     dtype)  # fmt: skip
+    noisy = {name: getattr(meas, name) + z[i] for i, name in enumerate(NOISY_CHANNELS)}
+    noisy.update({name: getattr(meas, name) + zP[i] for i, name in enumerate(PRESSURE_CHANNELS)})
+    return dataclasses.replace(meas, **noisy)
 
 
 def disturbance_at(scenario: Scenario, t: Any) -> Disturbance:
@@ -186,7 +194,8 @@ class ControlSample:
 def control_step(plant: Plant, controller: Controller, k: Any, state: PlantState, cstate: Any,
                  params: PlantParams, model: PlantParams, gains: Any, scenario: Scenario,
                  key: Any, sigma: Any, control_dt: float) -> ControlSample:  # fmt: skip
-    """One control sample k: measure (+ noise of standard deviation ``sigma`` from ``key``;
+    """One control sample k: measure (+ noise of standard deviation ``sigma`` from ``key``,
+    and ``params.sensor.sigma_P`` times ``sigma / PAPER_NOISE_SIGMA`` on the pressures;
     ``sigma=None``: no noise), control (the law sees ``model``, the plant runs on ``params``),
     clip, hold. ``simulate`` runs this, then integrates the plant over the sample with the
     input held."""
@@ -196,7 +205,7 @@ def control_step(plant: Plant, controller: Controller, k: Any, state: PlantState
     T_ed = scenario.T_ed(t_k)
     meas = plant.measure(state, params, dist)
     if sigma is not None:
-        meas = add_noise(meas, key, k, sigma)
+        meas = add_noise(meas, key, k, sigma, params.sensor.sigma_P * (sigma / PAPER_NOISE_SIGMA))
     cmd, cstate_new, info = controller(t_k, meas, Reference(T_ed=T_ed), cstate, model, gains,
                                        control_dt)  # fmt: skip
     X_p, sat_p = clip_opening(cmd.X_p)
@@ -345,7 +354,7 @@ def simulate(
 
     state0 = plant.init_state(params, scenario.init, dtype)
     z = jnp.zeros((), dtype)
-    carry0 = _Carry(state=state0, quad=Flows(z, z, z, z),
+    carry0 = _Carry(state=state0, quad=Flows.zeros(z),
                     cstate=controller.init_state(model, gains, dtype), acc=init_accumulator(dtype),
                     outcome=jnp.asarray(Outcome.SOUND, jnp.int32),
                     first_bad=jnp.asarray(-1, jnp.int32), trust=z)  # fmt: skip

@@ -57,7 +57,9 @@ def cmd_list(args: argparse.Namespace) -> int:
     print("plants (--plant):")
     for name, cls in PLANTS.items():
         doc = (sys.modules[cls.__module__].__doc__ or "").strip().splitlines()[0]
-        print(f"  {name:<18} {doc}")
+        if name.endswith("/eq2"):
+            doc = f"as '{cls.name}', with the paper's radiator, eq. (2), not the bounded one"
+        print(f"  {name:<22} {doc}")
     print("parameter sets (--params):")
     for name, make in PARAM_SETS.items():
         print(f"  {name:<14} {(make.__doc__ or '').strip().splitlines()[0]}")
@@ -136,14 +138,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     m = {k: float(v) for k, v in to_python(metrics(traj)).items() if v is not None}
     st = to_python(status(traj))
     result = {**to_python(metrics(traj)), "status": st, "wall_time_s": wall,
-              "plant": plant.name, "controller": controller.name, "scenario": scenario.name,
+              "plant": plant.label, "controller": controller.name, "scenario": scenario.name,
               "params": args.params, "seed": args.seed, "settle_s": scenario.settle}  # fmt: skip
     write_json(out / "metrics.json", result)
     arrays = trajectory_arrays(traj)
     power = np.asarray(hydraulic_power(plant, traj, params_d))
     write_npz(out / "trajectory.npz", hyd_power_W=power, **arrays)
     config_out = {
-        "plant": plant.name, "controller": controller.name, "seed": args.seed,
+        "plant": plant.label, "controller": controller.name, "seed": args.seed,
         "dtype": "float32" if args.float32 else "float64",
         "sim": {k: v for k, v in dataclasses.asdict(config).items() if v is not None},
         "gains": to_python(dataclasses.asdict(gains)) if dataclasses.is_dataclass(gains) else {},
@@ -152,7 +154,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     write_toml(out / "config.toml", config_out)
     bar.update(1)
     bar.set_description_str("simulate: plots")
-    title = f"{scenario.name} | {plant.name} | {controller.name} | {args.params}"
+    title = f"{scenario.name} | {plant.label} | {controller.name} | {args.params}"
     from .io.plots import plot_run  # deferred: matplotlib loads only to draw
 
     plot_run(arrays, power, out, title, settle=scenario.settle, limits=_limits(params),
@@ -295,7 +297,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                        controller_model=cfg.controller_model)  # fmt: skip
     wall = time.perf_counter() - t0
     config_out = {
-        "description": cfg.description, "plant": plant.name, "controller": controller.name,
+        "description": cfg.description, "plant": plant.label, "controller": controller.name,
         "params_name": cfg.params, "load": cfg.load, "n": n, "seed": seed,
         "chunk": result.info["chunk"], "devices": len(devices), "noise": config.noise,
         "controller_model": cfg.controller_model,
@@ -309,7 +311,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     bar.close()
 
     info = result.info
-    print(f"sweep {scenario.name} | {plant.name} | {controller.name} | {cfg.params}: {n} "
+    print(f"sweep {scenario.name} | {plant.label} | {controller.name} | {cfg.params}: {n} "
           f"samples ({summary['n_failed']} failed) in {wall:.1f} s (compile "
           f"{info['compile_s']:.1f} s), {info['devices']} device(s), chunks of {info['chunk']}")  # fmt: skip
     print("\n".join(sweep_lines(summary, SUMMARY_METRICS, n)))
@@ -363,8 +365,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--params", default="bench", help="bench | paper-printed | TOML file")
     s.add_argument("--set", action="append", metavar="NAME=VALUE",
                    help="override a parameter, e.g. --set pump.J=1e-4 (repeatable)")
-    s.add_argument("--load", choices=["constant", "quadratic"], default="constant",
-                   help="load torque model of pump and fan")
+    s.add_argument("--load", choices=["constant", "quadratic"], default=None,
+                   help="load torque model of pump and fan (default: the parameter set's; "
+                        "bench: quadratic; constant: the paper's)")
     s.add_argument("--controller", default="backstepping", help="controller name (jaxcool list)")
     s.add_argument("--gain", action="append", metavar="NAME=VALUE", help="override a gain")
     s.add_argument("--seed", type=int, default=0, help="sensor-noise seed")

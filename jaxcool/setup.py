@@ -29,7 +29,7 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from ._params import get_params, with_overrides
+from ._params import QUADRATIC_NOMINAL_SPEED, get_params, with_overrides
 from ._pytree import replace
 from ._scenario import Scenario, get_scenario, scenario_from_dict
 from ._simulate import SimConfig
@@ -38,11 +38,9 @@ from .controllers import Controller, get_controller
 from .io.files import read_toml
 from .plants import Plant, get_plant
 
-#: Load-torque models of the pump and fan (``--load``, ``load`` in a sweep config).
+#: Load-torque models of the pump and fan (``--load``, ``load`` in a sweep config); none
+#: given: the parameter set's own (``bench``: quadratic; ``paper-printed``: constant).
 LOAD_MODELS = ("constant", "quadratic")
-#: Nominal speeds at which ``quadratic_loads`` keeps the constant model's torque [rad/s]:
-#: the bench set's operating point at 12 kW.
-QUADRATIC_NOMINAL_SPEED = {"pump": 42.0, "fan": 155.0}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,23 +65,36 @@ class Study:
         return self.plant, self.controller, self.params, self.gains, self.scenario
 
 
-def quadratic_loads(params: Any) -> Any:
-    """Replace constant load torques by T_L2 * omega^2 with the same torque at the nominal
-    speed of ``QUADRATIC_NOMINAL_SPEED``."""
-
+def _loads(params: Any, quadratic: bool) -> Any:
     def q(motor: Any, omega_nom: float) -> Any:
-        return replace(motor, T_L0=0.0 * motor.T_L0, T_L2=motor.T_L0 / omega_nom**2)
+        T_nom = motor.T_L0 + motor.T_L2 * omega_nom**2  # the torque at the nominal speed
+        if quadratic:
+            return replace(motor, T_L0=0.0 * motor.T_L0, T_L2=T_nom / omega_nom**2)
+        return replace(motor, T_L0=T_nom, T_L2=0.0 * motor.T_L2)
 
     return replace(params, pump=q(params.pump, QUADRATIC_NOMINAL_SPEED["pump"]),
                    fan=q(params.fan, QUADRATIC_NOMINAL_SPEED["fan"]))  # fmt: skip
 
 
+def quadratic_loads(params: Any) -> Any:
+    """Load torques T_L2 * omega^2 (a centrifugal pump's and a fan's) with the same torque at
+    the nominal speeds of ``QUADRATIC_NOMINAL_SPEED`` as ``params`` have there."""
+    return _loads(params, True)
+
+
+def constant_loads(params: Any) -> Any:
+    """Constant load torques T_L0 (the paper's) equal to ``params``' torque at the nominal
+    speeds of ``QUADRATIC_NOMINAL_SPEED`` (``bench``: the printed 0.30 and 0.60 N*m)."""
+    return _loads(params, False)
+
+
 def load_params(spec: Any = "bench", overrides: Mapping[str, float] | None = None,
-                load: str = "constant", source: str | Path | None = None) -> Any:  # fmt: skip
+                load: str | None = None, source: str | Path | None = None) -> Any:  # fmt: skip
     """A parameter set: a bundled name, a ``PlantParams``, or a TOML file (``base = "bench"`` +
-    tables; relative to the folder of ``source``, the file naming it), then the load model,
-    then dotted-path ``overrides``."""
-    check_choice("load", load, LOAD_MODELS)
+    tables; relative to the folder of ``source``, the file naming it), then the load model
+    (None: the set's own), then dotted-path ``overrides``."""
+    if load is not None:
+        check_choice("load", load, LOAD_MODELS)
     if isinstance(spec, str) and spec.endswith(".toml"):
         path = resolve_path(spec, source)
         data = read_toml(path)
@@ -99,8 +110,8 @@ def load_params(spec: Any = "bench", overrides: Mapping[str, float] | None = Non
         params = get_params(spec)
     else:
         params = spec
-    if load == "quadratic":
-        params = quadratic_loads(params)
+    if load is not None:
+        params = _loads(params, load == "quadratic")
     return with_overrides(params, dict(overrides or {}))
 
 
@@ -158,12 +169,15 @@ def scenario_params(params: Any, scenario: Scenario, explicit: bool = False) -> 
 
 
 def check_compatible(plant: Plant, controller: Controller, name: str = "controller") -> None:
-    """Refuse a controller defined for the physical plants only on the ``paper`` plant."""
+    """Refuse a controller defined for the physical plants only on the ``paper`` plant, with
+    the controller's reason (``Controller.paper_plant_reason``)."""
     if getattr(controller, "physical_plants_only", False) and plant.name == "paper":
+        why = getattr(controller, "paper_plant_reason", "") or (
+            "on the 'paper' plant the valve input acts on the speed with the opposite sign "
+            "(eq. 14), so its pump and fan loops run away")
         raise ValueError(
             f"{name} = '{controller.name}' is defined for the physical plants (hydraulic, "
-            "hydraulic+valves), not 'paper': on the 'paper' plant the valve input acts on the "
-            "speed with the opposite sign (eq. 14), so its pump and fan loops run away"
+            f"hydraulic+valves), not 'paper': {why}"
         )
 
 
@@ -218,7 +232,7 @@ def sim_config(table: Mapping[str, Any] | SimConfig | None = None,
 
 def resolve(plant: str = "hydraulic", controller: str = "backstepping", params: Any = "bench",
             scenario: Any = "paper-test2", *, overrides: Mapping[str, float] | None = None,
-            gains: Mapping[str, float] | None = None, load: str = "constant",
+            gains: Mapping[str, float] | None = None, load: str | None = None,
             duration: float | None = None, settle: float | None = None,
             sim: Mapping[str, Any] | SimConfig | None = None, source: str | Path | None = None,
             names: Mapping[str, str] | None = None) -> Study:  # fmt: skip
@@ -228,7 +242,7 @@ def resolve(plant: str = "hydraulic", controller: str = "backstepping", params: 
     - ``plant``, ``controller``: registry names (``jaxcool list``); refused together when the
       controller is for the physical plants only and the plant is ``paper``.
     - ``params``: a bundled set, a parameter TOML or a ``PlantParams``; ``load``: the load
-      model; ``overrides``: dotted-path values (``{"pump.J": 1e-4}``). An ``omega_po``
+      model (None: the set's own); ``overrides``: dotted-path values (``{"pump.J": 1e-4}``). An ``omega_po``
       override wins over the scenario's.
     - ``scenario``: a bundled name, a TOML file, an inline table or a ``Scenario``;
       ``duration``, ``settle`` [s]: overrides (``shorten``: a notice says when it moves the

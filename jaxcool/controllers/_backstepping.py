@@ -84,6 +84,11 @@ class Backstepping(Controller):
     """Paper's thermal layer + speed loops through the load pressure (physically valid)."""
 
     name: ClassVar[str] = "backstepping"
+    physical_plants_only: ClassVar[bool] = True
+    paper_plant_reason: ClassVar[str] = (
+        "its speed loops steer each motor through its load pressure P_L (the virtual control), "
+        "which the 'paper' plant holds constant (eq. 14 with dP_L/dt = 0), so the speed is "
+        "uncontrolled there and the run goes non-finite; use backstepping-paper on 'paper'")
     #: docs/backstepping-design.md: K_e, K_r weight the thermal Lyapunov terms and the speed /
     #: pressure dampings make V_m decrease; the integral gains may be 0 (the stateless law).
     positive_gains: ClassVar[tuple[str, ...]] = ("K_e", "K_r", "K_p", "K_f", "K_Pp", "K_Pf")

@@ -31,6 +31,8 @@ class Controller(abc.ABC):
     #: True for laws built for the valve-controlled motors only (refused on the ``paper``
     #: plant, whose fictitious spool input acts with the opposite sign: docs/model.md).
     physical_plants_only: ClassVar[bool] = False
+    #: Why (one clause, for the refusal message); empty: the sign of eq. (14).
+    paper_plant_reason: ClassVar[str] = ""
     #: Gains the law needs strictly positive (a Lyapunov weight or a damping: a negative or
     #: zero value turns the loop into positive feedback or removes its stability margin).
     positive_gains: ClassVar[tuple[str, ...]] = ()

@@ -20,6 +20,7 @@ from .._params import PlantParams
 from .._pytree import pytree_dataclass
 from .._scenario import InitialState
 from .._signals import Command, Disturbance, Measurement
+from ._sensors import SensorState, sensor_init, sensor_read, sensor_rhs  # noqa: F401
 
 
 @pytree_dataclass
@@ -47,6 +48,7 @@ class PlantState:
     P_Lf: Any  # fan motor load pressure [Pa]
     valve_p: ValveState | None = None
     valve_f: ValveState | None = None
+    sensor: SensorState | None = None  # temperature-sensor elements (``_sensors``)
 
 
 @pytree_dataclass
@@ -54,20 +56,63 @@ class Flows:
     """Power flows integrated with the state [W]."""
 
     heat_in: Any  # Q_in
-    heat_out: Any  # Q_o + heat carried away by the air
+    heat_out: Any  # heat leaving the coolant: to the air (and Q_o on eq. 2)
     hyd_p: Any  # P_Lp * Q_Lp, pump motor-port hydraulic power (Remark 3)
     hyd_f: Any  # P_Lf * Q_Lf
+    mot_p: Any  # max(P_Lp * Q_Lp, 0): motoring power only (braking is not recovered)
+    mot_f: Any  # max(P_Lf * Q_Lf, 0)
+    sup_p: Any  # P_Sp * Q_p, power drawn from the pump circuit's supply
+    sup_f: Any  # P_Sf * Q_f
+
+    @classmethod
+    def zeros(cls, like: Any) -> Flows:
+        z = jnp.zeros_like(like)
+        return cls(**{f: z for f in cls.__dataclass_fields__})
 
 
-def thermal_rhs(state: PlantState, params: PlantParams, dist: Disturbance):
-    """Eqs. (1)-(2): returns (dT_e/dt, dT_r/dt, heat carried to the air [W])."""
+#: Radiator models (``HydraulicPlant.radiator``): the paper's eq. (2), or the bounded
+#: two-capacity-rate radiator (docs/model.md §1.5).
+RADIATORS = ("paper", "ntu")
+
+
+def _air_side(params: PlantParams, omega_f: Any, Q_o: Any) -> tuple[Any, Any]:
+    """Air capacity rate C_a [W/K] (fan plus ram air) and eps_a C_a [W/K], the conductance from
+    the radiator node to the ambient air."""
+    r = params.radiator
+    C_a = r.c_air * jnp.maximum(omega_f, 0.0) + jnp.maximum(Q_o, 0.0) / r.dT_o
+    pos = C_a > 0.0
+    C_safe = jnp.where(pos, C_a, 1.0)  # double where: no 0 ** (n - 1) in the gradient
+    UA = r.UA * (C_safe / (r.c_air * params.omega_f_max)) ** r.n_air
+    return C_a, jnp.where(pos, -C_safe * jnp.expm1(-UA / C_safe), 0.0)
+
+
+def thermal_rhs(state: PlantState, params: PlantParams, dist: Disturbance,
+                radiator: str = "paper"):  # fmt: skip
+    """The two-node thermal model: returns (dT_e/dt, dT_r/dt, heat leaving the coolant [W]).
+
+    ``radiator="paper"``: eqs. (1)-(2), the air takes M2 omega_f (T_e - T_inf) from the radiator
+    node whatever the coolant flow, and Q_o is a fixed loss. ``"ntu"``: the coolant brings
+    M1 omega_p (T_e - T_r) and the air takes eps_a C_a (T_r - T_inf) from the node, ram air
+    included in C_a, so T_inf <= T_r <= T_e is invariant (docs/model.md §1.5).
+    """
     delta = state.dT_e - state.dT_r  # T_e - T_r, exact in deviation coordinates
-    delta_inf = state.dT_e + (params.T_ref - dist.T_inf)  # T_e - T_inf
     q_coolant = params.M1 * state.omega_p * delta
-    q_air = params.M2 * state.omega_f * delta_inf
+    if radiator == "paper":
+        delta_inf = state.dT_e + (params.T_ref - dist.T_inf)  # T_e - T_inf
+        q_out = dist.Q_o + params.M2 * state.omega_f * delta_inf
+    else:
+        q_coolant = params.M1 * jnp.maximum(state.omega_p, 0.0) * delta
+        _, G_a = _air_side(params, state.omega_f, dist.Q_o)
+        q_out = G_a * (state.dT_r + (params.T_ref - dist.T_inf))  # eps_a C_a (T_r - T_inf)
     dTe = (dist.Q_in - q_coolant) / params.C_e
-    dTr = (-dist.Q_o + q_coolant - q_air) / params.C_r
-    return dTe, dTr, q_air
+    dTr = (q_coolant - q_out) / params.C_r
+    return dTe, dTr, q_out
+
+
+def sensor_derivative(state: PlantState, params: PlantParams, dist: Disturbance) -> SensorState:
+    """The temperature-sensor elements' rates (``_sensors.sensor_rhs``)."""
+    del dist
+    return sensor_rhs(state.sensor, state.dT_e, state.dT_r, params)
 
 
 #: Physical bounds of a sound state (``Plant.within_bounds``): the hottest coolant [K] ...
@@ -84,6 +129,12 @@ class Plant(abc.ABC):
     name: ClassVar[str]
     #: default integrator sub-step [s] (chosen from the stiffest mode; see each plant)
     default_dt: ClassVar[float]
+
+    @property
+    def label(self) -> str:
+        """The registry name of this plant (``jaxcool.get_plant``); a variant's differs from
+        ``name``."""
+        return self.name
 
     @abc.abstractmethod
     def init_state(self, params: PlantParams, init: InitialState, dtype: Any) -> PlantState:
@@ -123,32 +174,36 @@ class Plant(abc.ABC):
         stiff solvers integrate that remainder and add the exact change of the storage; the
         default stores nothing (every flow integrated as it is)."""
         del params
-        z = jnp.zeros_like(state.dT_e)
-        return Flows(heat_in=z, heat_out=z, hyd_p=z, hyd_f=z)
+        return Flows.zeros(state.dT_e)
 
     def state_scale(self, params: PlantParams) -> PlantState:
         """Typical magnitude of each state component (SI), for scaling a Jacobian and the
         trust check's tolerances (``docs/solvers.md`` §4): 10 K on temperatures, the rated
-        speeds, the supply pressures."""
+        speeds, the supply pressures; 10 K on the temperature-sensor elements."""
         return PlantState(dT_e=10.0, dT_r=10.0, omega_p=params.omega_p_max,
                           omega_f=params.omega_f_max, P_Lp=params.pump.P_S,
-                          P_Lf=params.fan.P_S)  # fmt: skip
+                          P_Lf=params.fan.P_S,
+                          sensor=SensorState(T_e=10.0, T_r=10.0))  # fmt: skip
 
     def trust_tolerance(self, params: PlantParams) -> PlantState:
         """How far the trust check lets one sample's end state differ between the run's step
         and half that step (``docs/solvers.md`` §4): 0.01 K on temperatures, 3 % of the rated
         speeds; inf (not compared) on the fast states, whose end-of-sample error does not
-        accumulate (a fast mode that went wrong shows in the speeds and the energy)."""
+        accumulate (a fast mode that went wrong shows in the speeds and the energy); the
+        sensor elements are slow and compared as temperatures."""
         inf = float("inf")
         return PlantState(dT_e=1.0e-2, dT_r=1.0e-2, omega_p=3.0e-2 * params.omega_p_max,
-                          omega_f=3.0e-2 * params.omega_f_max, P_Lp=inf, P_Lf=inf)  # fmt: skip
+                          omega_f=3.0e-2 * params.omega_f_max, P_Lp=inf, P_Lf=inf,
+                          sensor=SensorState(T_e=1.0e-2, T_r=1.0e-2))  # fmt: skip
 
     def measure(self, state: PlantState, params: PlantParams, dist: Disturbance) -> Measurement:
-        """Noise-free sensor values (the simulator adds noise)."""
+        """Noise-free sensor values: the temperature sensors' lagged elements plus their biases
+        (``_sensors``); the simulator adds noise."""
+        T_e, T_r, T_inf = sensor_read(state.sensor, state.dT_e, state.dT_r, dist, params)
         return Measurement(
-            T_e=params.T_ref + state.dT_e,
-            T_r=params.T_ref + state.dT_r,
-            T_inf=dist.T_inf,
+            T_e=T_e,
+            T_r=T_r,
+            T_inf=T_inf,
             omega_p=state.omega_p,
             omega_f=state.omega_f,
             P_Lp=state.P_Lp,

@@ -25,27 +25,54 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from .._motor import load_torque, steady_pressure, valve_flow
+from .._motor import flow_cap, load_torque, steady_pressure, valve_flow
 from .._params import MotorParams, PlantParams
-from ._base import Flows, Plant, PlantState, thermal_rhs
+from ._base import RADIATORS, Flows, Plant, PlantState, sensor_derivative, thermal_rhs
+from ._sensors import sensor_init
 
 
-def motor_rhs(omega: Any, P_L: Any, x: Any, motor: MotorParams) -> tuple[Any, Any, Any]:
-    """Eqs. (7)-(8) for one valve-controlled motor: (d omega/dt, d P_L/dt, P_L * Q_L).
+def motor_rhs(omega: Any, P_L: Any, x: Any, motor: MotorParams,
+              omega_max: Any) -> tuple[Any, Any, Any, Any]:  # fmt: skip
+    """Eqs. (7)-(8) for one valve-controlled motor: (d omega/dt, d P_L/dt, P_L * Q_L,
+    P_S * Q_S), Q_S the flow drawn from the supply.
 
-    Q_L is the valve flow plus the make-up check valve's (``MotorParams.G_cv``), which opens
-    when the motor pulls its inlet below tank pressure (P_L < 0).
+    The servo valve's flow passes a pressure-compensated flow regulator set to the motor's
+    flow at its rated speed ``omega_max`` (``flow_cap``): Q_S = min(valve flow, cap), the
+    hardware speed limit every controller meets. Q_L is Q_S plus the make-up check valve's
+    (``MotorParams.G_cv``), which opens when the motor pulls its inlet below tank pressure.
     """
-    Q = valve_flow(x, P_L, motor) + motor.G_cv * jnp.maximum(-P_L, 0.0)
+    Q_S = jnp.minimum(valve_flow(x, P_L, motor), flow_cap(omega_max, motor))
+    Q = Q_S + motor.G_cv * jnp.maximum(-P_L, 0.0)
     dP = 2.0 * motor.beta / motor.V_t * (Q - motor.C_im * P_L - motor.D_m * omega)
     domega = (motor.D_m * P_L - motor.B_m * omega - load_torque(omega, motor)) / motor.J
-    return domega, dP, P_L * Q
+    return domega, dP, P_L * Q, motor.P_S * Q_S
+
+
+def motor_flows(heat_in: Any, heat_out: Any, hyd: tuple[Any, Any], sup: tuple[Any, Any]) -> Flows:
+    """The power flows of the two motor drives (motoring power: max(P_L Q_L, 0), braking is
+    not recovered)."""
+    return Flows(heat_in=heat_in, heat_out=heat_out, hyd_p=hyd[0], hyd_f=hyd[1],
+                 mot_p=jnp.maximum(hyd[0], 0.0), mot_f=jnp.maximum(hyd[1], 0.0),
+                 sup_p=sup[0], sup_f=sup[1])  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
 class HydraulicPlant(Plant):
+    """``radiator``: ``"ntu"`` (default, the bounded radiator of docs/model.md §1.5) or
+    ``"paper"`` (eq. 2); registered as ``hydraulic`` and ``hydraulic/eq2``."""
+
     name = "hydraulic"
     default_dt = 1.25e-4
+    radiator: str = "ntu"
+
+    def __post_init__(self) -> None:
+        if self.radiator not in RADIATORS:
+            raise ValueError(f"radiator = {self.radiator!r}; valid: {', '.join(RADIATORS)}")
+
+    @property
+    def label(self) -> str:
+        """The registry name of this plant (``jaxcool.get_plant``)."""
+        return self.name + ("/eq2" if self.radiator == "paper" else "")
 
     def init_state(self, params: PlantParams, init: Any, dtype: Any) -> PlantState:
         """Motors start at the scenario's speeds with their steady load pressures."""
@@ -55,6 +82,7 @@ class HydraulicPlant(Plant):
             omega_p=c(init.omega_p), omega_f=c(init.omega_f),
             P_Lp=c(steady_pressure(init.omega_p, params.pump)),
             P_Lf=c(steady_pressure(init.omega_f, params.fan)),
+            sensor=sensor_init(c(init.T_e - params.T_ref), c(init.T_r - params.T_ref)),
         )  # fmt: skip
 
     def openings(self, state: PlantState, u: Any, params: PlantParams) -> tuple[Any, Any]:
@@ -62,21 +90,37 @@ class HydraulicPlant(Plant):
         del state
         return u.X_p * params.pump.x_m, u.X_f * params.fan.x_m
 
+    def drives(self, state: PlantState, x_p: Any, x_f: Any, params: PlantParams,
+               dist: Any) -> tuple[PlantState, Flows]:  # fmt: skip
+        """The thermal model, the sensors and both motor drives at spool openings x_p, x_f."""
+        dTe, dTr, q_out = thermal_rhs(state, params, dist, self.radiator)
+        dwp, dPp, hyd_p, sup_p = motor_rhs(state.omega_p, state.P_Lp, x_p, params.pump,
+                                           params.omega_p_max)  # fmt: skip
+        dwf, dPf, hyd_f, sup_f = motor_rhs(state.omega_f, state.P_Lf, x_f, params.fan,
+                                           params.omega_f_max)  # fmt: skip
+        d = PlantState(dT_e=dTe, dT_r=dTr, omega_p=dwp, omega_f=dwf, P_Lp=dPp, P_Lf=dPf,
+                       sensor=sensor_derivative(state, params, dist))  # fmt: skip
+        return d, motor_flows(dist.Q_in, q_out, (hyd_p, hyd_f), (sup_p, sup_f))
+
     def vector_field(self, t, state, u, params, dist):
-        dTe, dTr, q_air = thermal_rhs(state, params, dist)
         x_p, x_f = self.openings(state, u, params)
-        dwp, dPp, hyd_p = motor_rhs(state.omega_p, state.P_Lp, x_p, params.pump)
-        dwf, dPf, hyd_f = motor_rhs(state.omega_f, state.P_Lf, x_f, params.fan)
-        d = PlantState(dT_e=dTe, dT_r=dTr, omega_p=dwp, omega_f=dwf, P_Lp=dPp, P_Lf=dPf)
-        return d, Flows(heat_in=dist.Q_in, heat_out=dist.Q_o + q_air, hyd_p=hyd_p, hyd_f=hyd_f)
+        return self.drives(state, x_p, x_f, params, dist)
 
 
     def stored_energy(self, state: PlantState, params: PlantParams) -> Flows:
         """Kinetic J omega^2 / 2 plus compressed-oil V_t P_L^2 / (4 beta) energy of each motor
-        drive [J]: by (7)-(8), P_L Q_L = d/dt(that) + B_m omega^2 + T_L omega + C_im P_L^2."""
+        drive [J]: by (7)-(8), P_L Q_L = d/dt(that) + B_m omega^2 + T_L omega + C_im P_L^2.
+        The supply power P_S Q_S stores P_S V_t P_L / (2 beta): by (7), P_S Q_S = d/dt(that) +
+        P_S (D_m omega + C_im P_L - Q_cv). The motoring power max(P_L Q_L, 0) is not the rate
+        of any state function (a max), so it stores nothing: the stiff solvers integrate it
+        by their plain rule. Relief-free: the flow regulator and check valve only dissipate."""
         def drive(omega: Any, P_L: Any, m: MotorParams) -> Any:
             return 0.5 * m.J * omega * omega + m.V_t / (4.0 * m.beta) * P_L * P_L
 
-        z = jnp.zeros_like(state.dT_e)
-        return Flows(heat_in=z, heat_out=z, hyd_p=drive(state.omega_p, state.P_Lp, params.pump),
-                     hyd_f=drive(state.omega_f, state.P_Lf, params.fan))  # fmt: skip
+        def supply(P_L: Any, m: MotorParams) -> Any:
+            return m.P_S * m.V_t / (2.0 * m.beta) * P_L
+
+        return dataclasses.replace(
+            Flows.zeros(state.dT_e), hyd_p=drive(state.omega_p, state.P_Lp, params.pump),
+            hyd_f=drive(state.omega_f, state.P_Lf, params.fan),
+            sup_p=supply(state.P_Lp, params.pump), sup_f=supply(state.P_Lf, params.fan))

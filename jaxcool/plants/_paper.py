@@ -23,7 +23,8 @@ import jax.numpy as jnp
 
 from .._motor import load_torque, orifice_root
 from .._params import MotorParams, PlantParams
-from ._base import Flows, Plant, PlantState, thermal_rhs
+from ._base import Flows, Plant, PlantState, sensor_derivative, thermal_rhs
+from ._sensors import sensor_init
 
 
 def reduced_f_M(omega: Any, motor: MotorParams) -> tuple[Any, Any]:
@@ -47,19 +48,26 @@ class PaperPlant(Plant):
             dT_e=c(init.T_e - params.T_ref), dT_r=c(init.T_r - params.T_ref),
             omega_p=c(init.omega_p), omega_f=c(init.omega_f),
             P_Lp=c(params.pump.P_L_paper), P_Lf=c(params.fan.P_L_paper),
+            sensor=sensor_init(c(init.T_e - params.T_ref), c(init.T_r - params.T_ref)),
         )  # fmt: skip
 
     def vector_field(self, t, state, u, params, dist):
-        dTe, dTr, q_air = thermal_rhs(state, params, dist)
-        rates, hyd = [], []
+        dTe, dTr, q_out = thermal_rhs(state, params, dist, "paper")
+        rates, hyd, sup = [], [], []
         for motor, omega, X in ((params.pump, state.omega_p, u.X_p),
                                 (params.fan, state.omega_f, u.X_f)):  # fmt: skip
             f, M = reduced_f_M(omega, motor)
             rates.append(motor.x_m / motor.J * (f - M * X))
             # With P_L-dot = 0 the motor-port flow is D_m omega + C_im P_L (eq. 6).
-            hyd.append(motor.P_L_paper * (motor.D_m * omega + motor.C_im * motor.P_L_paper))
+            # That flow comes from the supply (P_S Q_L: the valve's throttling included).
+            Q_L = motor.D_m * omega + motor.C_im * motor.P_L_paper
+            hyd.append(motor.P_L_paper * Q_L)
+            sup.append(motor.P_S * Q_L)
         zero = jnp.zeros_like(state.P_Lp)
         d = PlantState(dT_e=dTe, dT_r=dTr, omega_p=rates[0], omega_f=rates[1],
-                       P_Lp=zero, P_Lf=zero)  # fmt: skip
-        flows = Flows(heat_in=dist.Q_in, heat_out=dist.Q_o + q_air, hyd_p=hyd[0], hyd_f=hyd[1])
+                       P_Lp=zero, P_Lf=zero,
+                       sensor=sensor_derivative(state, params, dist))  # fmt: skip
+        flows = Flows(heat_in=dist.Q_in, heat_out=q_out, hyd_p=hyd[0], hyd_f=hyd[1],
+                      mot_p=jnp.maximum(hyd[0], 0.0), mot_f=jnp.maximum(hyd[1], 0.0),
+                      sup_p=sup[0], sup_f=sup[1])  # fmt: skip
         return d, flows

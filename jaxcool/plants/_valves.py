@@ -32,8 +32,8 @@ import jax.numpy as jnp
 from .._motor import orifice_root
 from .._params import MotorParams, PlantParams, ValveParams
 from .._signals import Command
-from ._base import Flows, PlantState, ValveState, thermal_rhs
-from ._hydraulic import HydraulicPlant, motor_rhs
+from ._base import PlantState, ValveState
+from ._hydraulic import HydraulicPlant
 
 
 def _force_constant(v: ValveParams) -> Any:
@@ -102,14 +102,10 @@ class ValvePlant(HydraulicPlant):
 
     def vector_field(self, t, state, u, params, dist):
         V_p, V_f = u
-        dTe, dTr, q_air = thermal_rhs(state, params, dist)
         dvp, x_p = valve_rhs(state.valve_p, V_p, state.P_Lp, params.pump)
         dvf, x_f = valve_rhs(state.valve_f, V_f, state.P_Lf, params.fan)
-        dwp, dPp, hyd_p = motor_rhs(state.omega_p, state.P_Lp, x_p, params.pump)
-        dwf, dPf, hyd_f = motor_rhs(state.omega_f, state.P_Lf, x_f, params.fan)
-        d = PlantState(dT_e=dTe, dT_r=dTr, omega_p=dwp, omega_f=dwf, P_Lp=dPp, P_Lf=dPf,
-                       valve_p=dvp, valve_f=dvf)  # fmt: skip
-        return d, Flows(heat_in=dist.Q_in, heat_out=dist.Q_o + q_air, hyd_p=hyd_p, hyd_f=hyd_f)
+        d, flows = self.drives(state, x_p, x_f, params, dist)
+        return dataclasses.replace(d, valve_p=dvp, valve_f=dvf), flows
 
 
     def state_scale(self, params: PlantParams) -> PlantState:

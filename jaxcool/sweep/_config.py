@@ -28,7 +28,7 @@ class SweepConfig:
     plant: str = "hydraulic"
     controller: str = "backstepping"
     params: str = "bench"
-    load: str = "constant"
+    load: str | None = None
     scenario: Any = "paper-test2"
     duration: float | None = None
     settle: float | None = None
@@ -85,7 +85,7 @@ def read_sweep_config(path: Any = None) -> SweepConfig:
     return SweepConfig(
         description=t.string("description", ""), plant=t.string("plant", "hydraulic"),
         controller=t.string("controller", "backstepping"),
-        params=t.local_path("params", "bench"), load=t.choice("load", LOAD_MODELS, "constant"),
+        params=t.local_path("params", "bench"), load=(t.choice("load", LOAD_MODELS) if "load" in t.data else None),
         scenario=sc, duration=t.number("duration", None, lo=0.0, lo_open=True),
         settle=t.number("settle", None, lo=0.0), gains=_gains(t, path), uncertainty=spec,
         n=t.number("n", None, lo=1, integer=True), seed=t.number("seed", 0, lo=0, integer=True),

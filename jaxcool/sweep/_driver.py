@@ -156,7 +156,7 @@ def run_sweep(
         info={"n": n, "start": start, "chunk": chunk, "chunks": math.ceil(n / chunk),
               "devices": len(devices), "device_kind": str(devices[0].device_kind),
               "compile_s": compile_s, "run_s": run_s, "envelope_stride": stride,
-              "plant": plant.name, "controller": controller.name, "scenario": scenario.name,
+              "plant": plant.label, "controller": controller.name, "scenario": scenario.name,
               "duration_s": float(scenario.duration), "controller_model": controller_model},
     )  # fmt: skip
     if grad_worst > 0:
