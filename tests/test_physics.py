@@ -92,10 +92,11 @@ def test_sensor_lag_matches_its_analytic_step_response():
     def f(t, y):
         return plant.vector_field(t, y[0], u, p, d)
 
-    y = (s0, jc.Flows.zeros(jnp.zeros(())))
     Ts = 5e-3
+    step = jax.jit(lambda t, y: rk4_steps(f, t, y, jnp.asarray(Ts / 40), 40))
+    y = (s0, jc.Flows.zeros(jnp.zeros(())))
     for k in range(1, 401):
-        y = rk4_steps(f, jnp.asarray((k - 1) * Ts), y, jnp.asarray(Ts / 40), 40)
+        y = step(jnp.asarray((k - 1) * Ts), y)
         if k % 100 == 0:
             meas = plant.measure(y[0], p, d)
             decay = math.exp(-k * Ts / tau)
@@ -157,16 +158,20 @@ def test_supply_energy_balance_closes_with_valve_and_check_valve_losses():
                 for m, w, P in ((p.pump, state.omega_p, state.P_Lp),
                                 (p.fan, state.omega_f, state.P_Lf))]  # fmt: skip
 
-    y = (s, jc.Flows.zeros(jnp.zeros(())), jnp.zeros(2))
-    lowest = 0.0
-    for k in range(600):
-        u = Command(X_p=1.0, X_f=1.0) if k < 300 else Command(X_p=0.05, X_f=0.0)
-
-        def f(t, y, u=u):
+    @jax.jit
+    def step(t, y, u):
+        def f(t, y):
             ds, fl = plant.vector_field(t, y[0], u, p, d)
             return ds, fl, jnp.stack(losses(y[0], u))
 
-        y = rk4_steps(f, jnp.asarray(k * 5e-3), y, jnp.asarray(5e-3 / 40), 40)
+        return rk4_steps(f, t, y, jnp.asarray(5e-3 / 40), 40)
+
+    y = (s, jc.Flows.zeros(jnp.zeros(())), jnp.zeros(2))
+    lowest = 0.0
+    for k in range(600):
+        u = Command(X_p=jnp.asarray(1.0 if k < 300 else 0.05),
+                    X_f=jnp.asarray(1.0 if k < 300 else 0.0))  # fmt: skip
+        y = step(jnp.asarray(k * 5e-3), y, u)
         lowest = min(lowest, float(y[0].P_Lf))
     s1, q, lost = y
     assert lowest < -1e5  # the make-up valve carried the fan's braking
