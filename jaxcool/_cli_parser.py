@@ -56,8 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--params", default="bench", help="bench | paper-printed | TOML file")
     s.add_argument("--set", action="append", metavar="NAME=VALUE",
                    help="override a parameter, e.g. --set pump.J=1e-4 (repeatable)")
-    s.add_argument("--load", choices=["constant", "quadratic"], default="constant",
-                   help="load torque model of pump and fan")
+    s.add_argument("--load", choices=["constant", "quadratic"], default=None,
+                   help="load torque model of pump and fan (default: the parameter set's; "
+                        "bench: quadratic; paper-printed: constant, the paper's)")
     s.add_argument("--controller", help="controller name (jaxcool list; default backstepping, "
                    "or the controller of --gains)")
     s.add_argument("--gains", metavar="FILE", help="gains from a tuning run's best_gains.json "

@@ -59,7 +59,10 @@ def cmd_list(args: argparse.Namespace) -> int:
         print(f"  {name:<14} {s.duration:7.0f} s  {s.description}")
     print("plants (--plant):")
     for name, cls in PLANTS.items():
-        print(f"  {name:<18} {first_line(sys.modules[cls.__module__].__doc__)}")
+        doc = first_line(sys.modules[cls.__module__].__doc__)
+        if name.endswith("/eq2"):
+            doc = f"as '{cls.name}', with the paper's radiator, eq. (2), not the bounded one"
+        print(f"  {name:<22} {doc}")
     print("parameter sets (--params):")
     for name, make in PARAM_SETS.items():
         print(f"  {name:<14} {first_line(make.__doc__)}")
@@ -159,14 +162,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     m = {k: float(v) for k, v in to_python(metrics(traj)).items() if v is not None}
     st = to_python(status(traj))
     result = {**to_python(metrics(traj)), "status": st, "compile_s": compile_s, "run_s": run_s,
-              "plant": plant.name, "controller": controller.name, "scenario": scenario.name,
+              "plant": plant.label, "controller": controller.name, "scenario": scenario.name,
               "params": args.params, "seed": args.seed, "settle_s": scenario.settle}  # fmt: skip
     write_json(out / "metrics.json", result)
     arrays = trajectory_arrays(traj)
     power = np.asarray(hydraulic_power(plant, traj, params_d))
     write_npz(out / "trajectory.npz", hyd_power_W=power, **arrays)
     config_out = {
-        "plant": plant.name, "controller": controller.name, "seed": args.seed,
+        "plant": plant.label, "controller": controller.name, "seed": args.seed,
         "dtype": "float32" if args.float32 else "float64",
         "sim": {k: v for k, v in dataclasses.asdict(config).items() if v is not None},
         "gains": to_python(dataclasses.asdict(gains)) if dataclasses.is_dataclass(gains) else {},
@@ -175,7 +178,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     write_toml(out / "config.toml", config_out)
     bar.update(1)
     bar.set_description_str("simulate: plots")
-    title = f"{scenario.name} | {plant.name} | {controller.name} | {args.params}"
+    title = f"{scenario.name} | {plant.label} | {controller.name} | {args.params}"
     from .io.plots import plot_run  # deferred: matplotlib loads only to draw
 
     plot_run(arrays, power, out, title, settle=scenario.settle, limits=_limits(params),
@@ -324,7 +327,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                        controller_model=cfg.controller_model)  # fmt: skip
     wall = time.perf_counter() - t0
     config_out = {
-        "description": cfg.description, "plant": plant.name, "controller": controller.name,
+        "description": cfg.description, "plant": plant.label, "controller": controller.name,
         "params_name": cfg.params, "load": cfg.load, "n": n, "seed": seed,
         "chunk": result.info["chunk"], "devices": len(devices), "noise": config.noise,
         "controller_model": cfg.controller_model,
@@ -338,7 +341,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     bar.close()
 
     info = result.info
-    print(f"sweep {scenario.name} | {plant.name} | {controller.name} | {cfg.params}: {n} "
+    print(f"sweep {scenario.name} | {plant.label} | {controller.name} | {cfg.params}: {n} "
           f"samples ({summary['n_failed']} failed) in {wall:.1f} s (compile "
           f"{info['compile_s']:.1f} s), {info['devices']} device(s), chunks of {info['chunk']}")  # fmt: skip
     print("\n".join(sweep_lines(summary, SUMMARY_METRICS, n)))
