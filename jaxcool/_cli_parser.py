@@ -100,6 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--grad-worst", type=int, default=0, metavar="K",
                     help="also the gradient sensitivity of the K worst samples (forward-mode AD)")
     sw.add_argument("--no-plots", action="store_true", help="write no PNG plots")
+    hosts = sw.add_argument_group("several processes (jax.distributed): run the same command "
+                                  "in each, with its --process-id; process 0 writes --out")
+    hosts.add_argument("--coordinator", metavar="HOST:PORT",
+                       help="process 0's host and a free port on it, the same for every process")
+    hosts.add_argument("--num-processes", type=int, metavar="N", help="number of processes")
+    hosts.add_argument("--process-id", type=int, metavar="I", help="this process: 0 .. N-1")
     _common(sw, "runs/sweep", solver=True)
 
     pa = sub.add_parser("pareto", help="tracking-power front: tune for a sweep of lambda")

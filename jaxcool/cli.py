@@ -273,6 +273,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     import jax
     import jax.numpy as jnp
 
+    _join_processes(args)  # before anything starts jax's backends
+
     from . import _params
     from ._scenario import scenario_to_dict
     from ._summaries import sweep_lines
@@ -313,16 +315,23 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                              "(on CPU, XLA_FLAGS=--xla_force_host_platform_device_count=K "
                              "makes K)")  # fmt: skip
         devices = devices[: args.devices]
-    out = _out(args)  # after every check of the input, before any computation
+    if jax.process_count() > 1:  # --num-processes: every device of every process
+        devices = jax.devices()
+    lead = jax.process_index() == 0  # the process that writes the files
+    out = _out(args) if lead else None  # after every check of the input, before any computation
     params_d = _params.cast(params, jnp.float64)
 
     t0 = time.perf_counter()
     result = run_sweep(plant, controller, params_d, gains, scenario, spec, n,
                        jax.random.PRNGKey(seed), config, chunk=args.chunk, devices=devices,
-                       progress=not args.no_progress, envelope_points=cfg.envelope_points,
+                       progress=lead and not args.no_progress, envelope_points=cfg.envelope_points,
                        grad_worst=args.grad_worst,
                        controller_model=cfg.controller_model)  # fmt: skip
     wall = time.perf_counter() - t0
+    if not lead:
+        print(f"sweep: process {jax.process_index()} of {jax.process_count()} done in "
+              f"{wall:.1f} s; process 0 writes the results")  # fmt: skip
+        return 0
     config_out = {
         "description": cfg.description, "plant": plant.name, "controller": controller.name,
         "params_name": cfg.params, "load": cfg.load, "n": n, "seed": seed,
@@ -344,6 +353,21 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     print("\n".join(sweep_lines(summary, SUMMARY_METRICS, n)))
     print(f"  results in {out}/")
     return 0
+
+
+def _join_processes(args: argparse.Namespace) -> None:
+    """``sweep --coordinator``: join the other processes of the sweep (``jax.distributed``)."""
+    given = (args.coordinator, args.num_processes, args.process_id)
+    if all(v is None for v in given):
+        return
+    if any(v is None for v in given):
+        raise InputError("--coordinator, --num-processes and --process-id go together")
+    if args.devices is not None:
+        raise InputError("--devices picks local devices of one process; with --num-processes "
+                         "the sweep runs on every device of every process")  # fmt: skip
+    from .sweep import join_processes
+
+    join_processes(args.coordinator, args.num_processes, args.process_id)
 
 
 def _one_line(e: BaseException) -> str:

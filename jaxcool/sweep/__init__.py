@@ -1,6 +1,7 @@
 """Monte Carlo sweeps: N closed-loop runs over sampled uncertainty, chunked and sharded over the
 devices (``docs/sweeps.md``). ``run_sweep`` runs one; ``summarize`` and ``envelope`` reduce it;
-``write_sweep`` writes its files; ``read_sweep_config`` reads ``jaxcool sweep --config``."""
+``write_sweep`` writes its files; ``read_sweep_config`` reads ``jaxcool sweep --config``;
+``join_processes`` makes one sweep run over several processes (``jax.distributed``)."""
 
 from ._config import SweepConfig as SweepConfig
 from ._config import SweepConfigError as SweepConfigError
@@ -9,6 +10,7 @@ from ._driver import gradient_sensitivity as gradient_sensitivity
 from ._driver import run_sweep as run_sweep
 from ._driver import simulate_samples as simulate_samples
 from ._driver import write_sweep as write_sweep
+from ._hosts import join_processes as join_processes
 from ._result import SweepResult as SweepResult
 from ._result import failed_mask as failed_mask
 from ._shard import DEFAULT_MEMORY_BUDGET as DEFAULT_MEMORY_BUDGET
