@@ -13,7 +13,8 @@ import pytest
 
 import jaxcool as jc
 from jaxcool.cli import main
-from jaxcool.setup import scenario_params
+from jaxcool.reproduce import PAPER_SENSORS
+from jaxcool.setup import load_params, scenario_params
 from jaxcool.tuning import (
     ConfigError,
     CostWeights,
@@ -32,7 +33,15 @@ from jaxcool.tuning import (
 def _problem(controller, plant, tune, duration=1.0, scenario="paper-test2"):
     ctrl = jc.get_controller(controller)
     sc = dataclasses.replace(jc.get_scenario(scenario), duration=duration, settle=duration / 4)
-    params = jc.bench()
+    # On the `paper` plant, the paper's model in every piece, as `jaxcool reproduce` runs it
+    # (docs/model.md §11): constant loads, ideal temperature sensors, noise-free pressures. The
+    # bench set's own defaults (fan-law loads, 2.5 s sensor lag) are not the paper's: with the
+    # fan-law load the fan's torque is 0 at rest, so over 1 s of paper-fig3 X_f sits at its
+    # clip X_f = 1 and dJ/dK_f = 0 exactly.
+    if plant == "paper":
+        params = load_params("bench", overrides=PAPER_SENSORS, load="constant")
+    else:
+        params = jc.bench()
     prob = Problem(plant=jc.get_plant(plant), controller=ctrl,
                    sim=jc.SimConfig(save_every=10), tune=tune)
     data = Data(params=params, scenarios=(sc,), scenario_weights=jnp.ones(1),

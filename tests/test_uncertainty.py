@@ -38,11 +38,37 @@ def _trunc_std(t):
     return math.sqrt(1 - 2 * t * phi / math.erf(t / math.sqrt(2)))
 
 
+def _file_names(table, prefix=""):
+    """The dotted names of the entries of a spec file's table (a table with 'dist' is one)."""
+    if "dist" in table:
+        return [prefix.rstrip(".")]
+    return [n for k, v in table.items() if isinstance(v, dict)
+            for n in _file_names(v, f"{prefix}{k}.")]  # fmt: skip
+
+
+def _default_file():
+    from importlib import resources
+
+    text = resources.files("jaxcool").joinpath("data", U.DEFAULT_SPEC_FILE).read_text()
+    return tomllib.loads(text)
+
+
 def test_default_spec_loads_and_round_trips():
     spec = U.load_spec()
-    for name in ("C_e", "C_r", "M1", "M2", "pump.C_im", "fan.B_m", "pump.beta", "fan.T_L0",
-                 "scenario.T_inf", "scenario.Q_in", "noise.sigma"):  # fmt: skip
-        assert name in spec.names
+    data = _default_file()
+    # Every entry of the file is loaded, in the file's order, under its dotted name.
+    in_file = (_file_names(data.get("params", {}))
+               + [f"{sec}.{n}" for sec in ("scenario", "noise")
+                  for n in _file_names(data.get(sec, {}))])  # fmt: skip
+    assert spec.names == tuple(in_file)
+    assert len(set(spec.names)) == len(spec.names)
+    # The quantities issue 13 asks a realistic spec to pose: ambient and load, the valve flow
+    # gain, the supply pressure, the sensors' biases and lag, the load-torque shape.
+    for name in ("scenario.T_inf", "scenario.Q_in", "pump.w", "fan.w", "pump.P_S", "fan.P_S",
+                 "sensor.tau_T", "sensor.bias_Te", "sensor.bias_Tr", "sensor.bias_Tinf",
+                 "pump.T_L0", "fan.T_L0", "pump.T_L2", "fan.T_L2"):  # fmt: skip
+        assert name in spec.names, name
+    assert spec.description == data["description"]
     text = dumps_toml({"u": U.spec_to_dict(spec)})
     assert U.parse_spec(tomllib.loads(text)["u"]) == spec
     assert U.check_spec(spec, PARAMS, SCEN) is spec
@@ -191,27 +217,59 @@ def test_distributions_have_their_moments():
     assert abs(np.corrcoef(v["C_e"], v["C_r"])[0, 1]) < 5 * se
 
 
+def _leaves(params):
+    """{dotted name: leaf} of a PlantParams pytree."""
+    flat = jax.tree_util.tree_flatten_with_path(params)[0]
+    return {".".join(str(k.name) for k in path): x for path, x in flat}
+
+
 def test_samples_are_valid_and_applied():
+    """The bundled spec: every sample is a valid parameter set; each sampled value lies in the
+    support its entry declares (and spreads over it), and is what the params, the scenario and
+    the noise scale of that sample carry; nothing else moves."""
     spec = U.load_spec()
-    s = U.sample(spec, PARAMS, SCEN, KEY, jnp.arange(2000))
+    n = 2000
+    s = U.sample(spec, PARAMS, SCEN, KEY, jnp.arange(n))
     jc.validate_params(s.params)  # every sample is a valid parameter set
-    np.testing.assert_array_equal(s.values["C_e"], s.params.C_e)
-    np.testing.assert_array_equal(s.values["fan.beta"], s.params.fan.beta)
-    np.testing.assert_array_equal(s.params.pump.J, np.full(2000, PARAMS.pump.J))
-    T_inf = np.asarray(s.scenario.T_inf.values)
-    np.testing.assert_array_equal(T_inf[:, 0], s.values["scenario.T_inf"])
-    np.testing.assert_array_equal(T_inf[:, 0], T_inf[:, 1])
-    assert 290.0 <= T_inf.min() and T_inf.max() <= 315.0
-    Q = np.asarray(s.scenario.Q_in.values)
-    np.testing.assert_allclose(Q[:, 0], s.values["scenario.Q_in"], rtol=1e-15)
-    assert np.abs(Q[:, 0] / 12e3 - 1).max() <= 0.0333 * 3 + 1e-12
-    np.testing.assert_array_equal(s.index, np.arange(2000))
-    ns = np.asarray(s.noise_scale)
-    np.testing.assert_allclose(ns, np.asarray(s.values["noise.sigma"]) / PAPER_NOISE_SIGMA)
-    assert 0.5 - 1e-3 < ns.min() < 0.7 and 1.6 < ns.max() < 2.0 + 1e-3  # factor 0.5 .. 2
-    for e in spec.entries[:12]:  # the parameters: inside the spec's support
-        lo, hi = U.support(e, float(np.asarray(U._get(PARAMS, e.name))))
-        assert lo <= np.asarray(s.values[e.name]).min() <= np.asarray(s.values[e.name]).max() <= hi
+    np.testing.assert_array_equal(s.index, np.arange(n))
+    for e in spec.entries:
+        nominal = float(np.asarray(U._nominal(e, PARAMS, SCEN, PAPER_NOISE_SIGMA)))
+        lo, hi = U.support(e, nominal)
+        v = np.asarray(s.values[e.name])
+        assert v.shape == (n,), e.name
+        tol = 1e-12 * max(abs(lo), abs(hi))
+        assert lo - tol <= v.min() and v.max() <= hi + tol, (e.name, v.min(), v.max(), lo, hi)
+        # 2000 draws of a uniform or a 3-std truncated normal cover most of the support.
+        assert v.max() - v.min() > 0.5 * (hi - lo), (e.name, v.min(), v.max(), lo, hi)
+        if e.name.startswith("noise."):
+            np.testing.assert_allclose(s.noise_scale, v / PAPER_NOISE_SIGMA, rtol=1e-15)
+        elif e.name.startswith("scenario."):
+            q = e.name.split(".", 1)[1]
+            nom, got = getattr(SCEN, q), getattr(s.scenario, q)
+            vals = np.asarray(got.values)
+            np.testing.assert_allclose(vals[:, 0], v, rtol=1e-15)  # the first knot's level
+            if e.mode == "relative":  # the whole profile (and its sinusoid) scaled
+                f = v / float(nom.values[0])
+                np.testing.assert_allclose(vals, np.outer(f, nom.values), rtol=1e-14)
+                np.testing.assert_allclose(got.amplitude, f * float(nom.amplitude), rtol=1e-14)
+            else:  # the whole profile shifted
+                np.testing.assert_allclose(vals - vals[:, :1], np.broadcast_to(
+                    np.asarray(nom.values) - nom.values[0], vals.shape), atol=1e-12)  # fmt: skip
+        else:
+            np.testing.assert_array_equal(U._get(s.params, e.name), v)
+    # The parameters the spec does not name keep their nominal values in every sample.
+    nominal, sampled = _leaves(PARAMS), _leaves(s.params)
+    assert set(spec.names) - {n for n in spec.names if n.startswith(("scenario.", "noise."))} \
+        <= set(nominal)
+    for name, x in sampled.items():
+        if name not in spec.names:
+            np.testing.assert_array_equal(x, np.full(n, nominal[name]), err_msg=name)
+    for q in ("Q_in", "Q_o", "T_inf", "T_ed"):  # and so do the scenario's other profiles
+        if f"scenario.{q}" not in spec.names:
+            np.testing.assert_array_equal(getattr(s.scenario, q).values, np.broadcast_to(
+                getattr(SCEN, q).values, (n, *np.shape(getattr(SCEN, q).values))))  # fmt: skip
+    if "noise.sigma" not in spec.names:
+        np.testing.assert_array_equal(s.noise_scale, np.ones(n))
 
 
 def test_profile_shapes_move_as_documented():
