@@ -12,6 +12,7 @@ from ._metrics import init_accumulator as init_accumulator
 from ._metrics import metrics as metrics
 from ._metrics import status as status
 from ._motor import flow_cap as flow_cap
+from ._motor import regulator_flow as regulator_flow
 from ._motor import steady_pressure as steady_pressure
 from ._motor import valve_flow as valve_flow
 from ._params import MotorParams as MotorParams

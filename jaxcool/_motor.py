@@ -43,11 +43,44 @@ def steady_pressure(omega: Any, motor: MotorParams) -> Any:
     return (motor.B_m * omega + load_torque(omega, motor)) / motor.D_m
 
 
+def supply_top_speed(motor: MotorParams) -> Any:
+    """The speed at which the supply, through the fully open valve, just drives the steady
+    load [rad/s] (leakage neglected; ``reachable_speed`` explains the closed form)."""
+    k = motor.C_d * motor.w * motor.x_m
+    a = motor.T_L2 + motor.D_m**3 * motor.rho / (k * k)
+    c = motor.T_L0 - motor.D_m * motor.P_S  # < 0 when the supply can turn the motor at all
+    disc = motor.B_m * motor.B_m - 4.0 * a * c
+    return jnp.maximum(2.0 * (-c) / (motor.B_m + jnp.sqrt(jnp.maximum(disc, 0.0))), 0.0)
+
+
+def regulated_speed(omega_max: Any, motor: MotorParams) -> Any:
+    """The speed the flow regulator is set to [rad/s]: the rating ``omega_max``, or the
+    supply's top speed where that is lower (the regulator is then sized as the open valve)."""
+    return jnp.minimum(omega_max, supply_top_speed(motor))
+
+
 def flow_cap(omega_max: Any, motor: MotorParams) -> Any:
-    """The flow regulator's setting [m^3/s]: the motor's flow D_m omega + C_im P_L at its rated
-    speed ``omega_max`` and rated (steady) load, so that no opening drives it faster
-    (docs/model.md §3.8)."""
-    return motor.D_m * omega_max + motor.C_im * steady_pressure(omega_max, motor)
+    """The flow regulator's rated flow [m^3/s]: the motor's flow D_m omega + C_im P_L at its
+    regulated speed and steady load, so that no opening drives it faster (docs/model.md §3.8)."""
+    w = regulated_speed(omega_max, motor)
+    return motor.D_m * w + motor.C_im * steady_pressure(w, motor)
+
+
+def regulator_flow(P_L: Any, omega_max: Any, motor: MotorParams) -> Any:
+    """The most the flow regulator passes at load pressure P_L [m^3/s]: a fixed orifice sized
+    to pass ``flow_cap`` at the regulated speed's steady pressure P_r, so
+    Q = flow_cap * root(P_S - P_L) / root(P_S - P_r) (``orifice_root``).
+
+    Why an orifice, not a constant flow: a pressure-compensated (constant) flow cap removes the
+    valve's flow-pressure damping of the motor's speed/pressure resonance, and a motor driven
+    into the cap overshoots its rating (the bench pump by 21 %, the fan by 1.8 %, measured
+    from a full-open step). The orifice keeps that damping: 0.8 % and 0 % (docs/model.md §3.8).
+    The drop P_S - P_r is floored at ``dp_lam`` of ``orifice_root`` so the ratio stays finite
+    when the regulated speed is the supply's top speed (then the valve limits first anyway).
+    """
+    P_r = steady_pressure(regulated_speed(omega_max, motor), motor)
+    ref = orifice_root(jnp.maximum(motor.P_S - P_r, 2.0e5))
+    return flow_cap(omega_max, motor) * orifice_root(motor.P_S - P_L) / ref
 
 
 #: Margin of ``reachable_speed`` below the closed form [-]: the closed form uses the plain
@@ -64,9 +97,4 @@ def reachable_speed(omega_max: Any, motor: MotorParams) -> Any:
     (T_L2 + D_m^3 rho / (C_d w_v x_m)^2) w^2 + B_m w + T_L0 - D_m P_S = 0. A fan-law pump at the
     bench's 3.45 MPa tops out at 112.9 rad/s (111.8 simulated), below its 150 rad/s rating.
     """
-    k = motor.C_d * motor.w * motor.x_m
-    a = motor.T_L2 + motor.D_m**3 * motor.rho / (k * k)
-    c = motor.T_L0 - motor.D_m * motor.P_S  # < 0 when the supply can turn the motor at all
-    disc = motor.B_m * motor.B_m - 4.0 * a * c
-    top = 2.0 * (-c) / (motor.B_m + jnp.sqrt(jnp.maximum(disc, 0.0)))  # the positive root
-    return jnp.minimum(omega_max, REACHABLE_MARGIN * jnp.maximum(top, 0.0))
+    return jnp.minimum(omega_max, REACHABLE_MARGIN * supply_top_speed(motor))

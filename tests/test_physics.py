@@ -133,21 +133,24 @@ def test_pressure_noise_only_on_the_pressure_channels():
 
 
 def test_supply_energy_balance_closes_with_valve_and_check_valve_losses():
-    """Over a transient (valves snapped open then shut, so the flow caps and the make-up valve
-    act), the supply's energy equals the throttling loss in the valves and regulators, the
-    drives' stored energy and their friction, load and leakage, minus the make-up valve's
-    inflow at P_L < 0, all integrated independently of the plant's flows, to 1e-9."""
+    """Over a transient (valves snapped open then shut, so the flow regulators and the make-up
+    valve act), the supply's power equals the throttling loss in the valves and regulators,
+    the rate of the drives' stored energy and their friction, load and leakage, minus the
+    make-up valve's inflow at P_L < 0, all computed independently of the plant's flows: at
+    every state to 1e-9 (the identity), and integrated over the run as far as RK4's
+    quadrature allows, with the closure error falling at 4th order in the sub-step."""
     p, plant = jc.bench(), jc.get_plant("hydraulic")
     d = Disturbance(Q_in=12e3, Q_o=0.0, T_inf=300.0)
     s = plant.init_state(p, jc.InitialState(T_e=322.0, T_r=319.0, omega_p=42.0,
                                             omega_f=154.0), jnp.float64)  # fmt: skip
+    motors = ((p.pump, p.omega_p_max), (p.fan, p.omega_f_max))
 
     def losses(state, u):
         """Throttling + dissipation [W] per motor, from the state (not from the plant)."""
         out = []
-        for m, w, P, X, wmax in ((p.pump, state.omega_p, state.P_Lp, u.X_p, p.omega_p_max),
-                                 (p.fan, state.omega_f, state.P_Lf, u.X_f, p.omega_f_max)):
-            Q_S = jnp.minimum(jc.valve_flow(X * m.x_m, P, m), jc.flow_cap(wmax, m))
+        for (m, wmax), w, P, X in zip(motors, (state.omega_p, state.omega_f),
+                                      (state.P_Lp, state.P_Lf), (u.X_p, u.X_f), strict=True):
+            Q_S = jnp.minimum(jc.valve_flow(X * m.x_m, P, m), jc.regulator_flow(P, wmax, m))
             Q_cv = m.G_cv * jnp.maximum(-P, 0.0)
             T_L = m.T_L0 + m.T_L2 * w * w
             out.append((m.P_S - P) * Q_S + m.B_m * w * w + T_L * w + m.C_im * P * P - P * Q_cv)
@@ -155,30 +158,47 @@ def test_supply_energy_balance_closes_with_valve_and_check_valve_losses():
 
     def stored(state):
         return [0.5 * m.J * w * w + m.V_t / (4 * m.beta) * P * P
-                for m, w, P in ((p.pump, state.omega_p, state.P_Lp),
-                                (p.fan, state.omega_f, state.P_Lf))]  # fmt: skip
+                for (m, _), w, P in zip(motors, (state.omega_p, state.omega_f),
+                                        (state.P_Lp, state.P_Lf), strict=True)]  # fmt: skip
 
-    @jax.jit
-    def step(t, y, u):
-        def f(t, y):
-            ds, fl = plant.vector_field(t, y[0], u, p, d)
-            return ds, fl, jnp.stack(losses(y[0], u))
+    def closure(n, check_rates):
+        @jax.jit
+        def step(t, y, u):
+            def f(t, y):
+                ds, fl = plant.vector_field(t, y[0], u, p, d)
+                return ds, fl, jnp.stack(losses(y[0], u))
 
-        return rk4_steps(f, t, y, jnp.asarray(5e-3 / 40), 40)
+            return rk4_steps(f, t, y, jnp.asarray(5e-3 / n), n)
 
-    y = (s, jc.Flows.zeros(jnp.zeros(())), jnp.zeros(2))
-    lowest = 0.0
-    for k in range(600):
-        u = Command(X_p=jnp.asarray(1.0 if k < 300 else 0.05),
-                    X_f=jnp.asarray(1.0 if k < 300 else 0.0))  # fmt: skip
-        y = step(jnp.asarray(k * 5e-3), y, u)
-        lowest = min(lowest, float(y[0].P_Lf))
-    s1, q, lost = y
+        @jax.jit
+        def rates(state, u):
+            """(supply power, losses + d(stored)/dt) per motor at one state [W]."""
+            ds, fl = plant.vector_field(0.0, state, u, p, d)
+            dS = jax.jvp(lambda x: jnp.stack(stored(x)), (state,), (ds,))[1]
+            return jnp.stack([fl.sup_p, fl.sup_f]), jnp.stack(losses(state, u)) + dS
+
+        y = (s, jc.Flows.zeros(jnp.zeros(())), jnp.zeros(2))
+        lowest, worst = 0.0, 0.0
+        for k in range(600):
+            u = Command(X_p=jnp.asarray(1.0 if k < 300 else 0.05),
+                        X_f=jnp.asarray(1.0 if k < 300 else 0.0))  # fmt: skip
+            if check_rates:
+                lhs, rhs = rates(y[0], u)
+                worst = max(worst, float(jnp.max(jnp.abs(lhs - rhs) / jnp.maximum(jnp.abs(lhs), 1.0))))
+            y = step(jnp.asarray(k * 5e-3), y, u)
+            lowest = min(lowest, float(y[0].P_Lf))
+        s1, q, lost = y
+        sup = np.array([float(q.sup_p), float(q.sup_f)])
+        rhs = np.array(lost) + np.array(stored(s1)) - np.array(stored(s))
+        return lowest, worst, np.abs(sup - rhs) / np.abs(sup)
+
+    lowest, worst, err40 = closure(40, check_rates=True)
     assert lowest < -1e5  # the make-up valve carried the fan's braking
-    for i, (sup, S0, S1) in enumerate(zip((q.sup_p, q.sup_f), stored(s), stored(s1), strict=True)):
-        lhs, rhs = float(sup), float(lost[i] + (S1 - S0))
-        assert abs(lhs - rhs) <= 1e-9 * abs(lhs), (i, lhs, rhs)
-
+    assert worst <= 1e-9, worst  # the power identity at every sampled state (W; 1 W floor)
+    _, _, err80 = closure(80, check_rates=False)
+    _, _, err160 = closure(160, check_rates=False)
+    assert np.all(err160 <= 1e-8), err160  # measured 1.1e-10 (pump), 3.5e-9 (fan)
+    assert np.all(err80 / err160 >= 8.0), (err40, err80, err160)  # 4th order: ~16x per halving
 
 def test_power_metrics_bound_each_other_and_are_differentiable():
     """p_supply >= p_motoring >= p_sys on the bench, and jax.grad of each new metric w.r.t. a

@@ -26,7 +26,7 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from .._motor import flow_cap, load_torque, steady_pressure, valve_flow
+from .._motor import load_torque, regulator_flow, steady_pressure, valve_flow
 from .._params import MotorParams, PlantParams
 from ._base import RADIATORS, Flows, Plant, PlantState, sensor_derivative, thermal_rhs
 from ._sensors import sensor_init
@@ -42,7 +42,7 @@ def motor_rhs(omega: Any, P_L: Any, x: Any, motor: MotorParams,
     hardware speed limit every controller meets. Q_L is Q_S plus the make-up check valve's
     (``MotorParams.G_cv``), which opens when the motor pulls its inlet below tank pressure.
     """
-    Q_S = jnp.minimum(valve_flow(x, P_L, motor), flow_cap(omega_max, motor))
+    Q_S = jnp.minimum(valve_flow(x, P_L, motor), regulator_flow(P_L, omega_max, motor))
     Q = Q_S + motor.G_cv * jnp.maximum(-P_L, 0.0)
     dP = 2.0 * motor.beta / motor.V_t * (Q - motor.C_im * P_L - motor.D_m * omega)
     domega = (motor.D_m * P_L - motor.B_m * omega - load_torque(omega, motor)) / motor.J
