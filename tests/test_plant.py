@@ -7,6 +7,7 @@ import pytest
 
 import jaxcool as jc
 from jaxcool import steady_pressure
+from jaxcool._motor import load_torque
 
 from .helpers import run
 
@@ -28,44 +29,56 @@ def test_energy_balance_closes(plant, duration):
     assert abs(dU - net) <= 1e-9 * float(tr.quad.heat_in), (dU, net)
 
 
-def hand_steady_state(p, Q_in=12e3, T_inf=300.0, X_p=0.113, X_f=0.49):
+def hand_steady_state(p, Q_in=12e3, T_inf=300.0, X_p=0.113, X_f=0.49, radiator="ntu"):
     """Solve the bench steady state by hand (numpy, no jaxcool integrator).
 
-    Motor: D_m P = B_m w + T_L and C_d w x sqrt((P_S - P)/rho) = D_m w + C_im P, solved for w by
-    bisection; then T_e - T_r = Q_in / (M1 w_p), T_e - T_inf = Q_in / (M2 w_f).
+    Motor: D_m P = B_m w + T_L0 + T_L2 w^2 and C_d w x sqrt((P_S - P)/rho) = D_m w + C_im P,
+    solved for w by bisection; then T_e - T_r = Q_in / (M1 w_p) and, with the paper's eq. (2),
+    T_e - T_inf = Q_in / (M2 w_f); with the bounded radiator T_r - T_inf = Q_in / (eps C_a),
+    C_a = c_air w_f, eps = 1 - exp(-UA_a / C_a), UA_a = UA (C_a / (c_air w_f,max))^n_air.
     """
     def speed(m, X):
         lo, hi = 0.0, 1000.0
         for _ in range(200):
             w = 0.5 * (lo + hi)
-            P = (m.B_m * w + m.T_L0) / m.D_m
+            P = (m.B_m * w + m.T_L0 + m.T_L2 * w * w) / m.D_m
             dp = m.P_S - P  # the documented regularised orifice law (plants/_base.orifice_root)
             q_valve = m.C_d * m.w * X * m.x_m * dp / (dp**2 + 2e5**2) ** 0.25 / np.sqrt(m.rho)
             lo, hi = (w, hi) if q_valve > m.D_m * w + m.C_im * P else (lo, w)
         return w
 
     wp, wf = speed(p.pump, X_p), speed(p.fan, X_f)
-    T_e = T_inf + Q_in / (p.M2 * wf)
-    return T_e, T_e - Q_in / (p.M1 * wp), wp, wf
+    if radiator == "paper":
+        T_e = T_inf + Q_in / (p.M2 * wf)
+        return T_e, T_e - Q_in / (p.M1 * wp), wp, wf
+    r = p.radiator
+    C_a = r.c_air * wf
+    UA_a = r.UA * (C_a / (r.c_air * p.omega_f_max)) ** r.n_air
+    T_r = T_inf + Q_in / (C_a * (1.0 - np.exp(-UA_a / C_a)))
+    return T_r + Q_in / (p.M1 * wp), T_r, wp, wf
 
 
-def test_bench_steady_state_matches_hand_calculation():
-    p = jc.bench()
-    T_e, T_r, wp, wf = hand_steady_state(p)
+@pytest.mark.parametrize("plant,radiator,load", [
+    ("hydraulic", "ntu", None),  # the bench default: bounded radiator, fan-law loads
+    ("hydraulic/eq2", "paper", "constant"),  # the paper's eq. (2) and constant torques
+])  # fmt: skip
+def test_bench_steady_state_matches_hand_calculation(plant, radiator, load):
+    p = jc.bench() if load is None else jc.constant_loads(jc.bench())
+    T_e, T_r, wp, wf = hand_steady_state(p, radiator=radiator)
     # The brief's targets for the bench set at 12 kW: T_e ~ 322 K, a few K drop, 100-200 W.
     assert 320.0 < T_e < 325.0 and 1.5 < T_e - T_r < 4.0
     # Start the simulator one kelvin off the hand-computed point, constant 12 kW, T_inf 300 K.
     scen = dataclasses.replace(
         jc.get_scenario("paper-test2"),
         init=jc.InitialState(T_e=T_e + 1.0, T_r=T_r + 1.0, omega_p=wp, omega_f=wf))
-    tr = run("hydraulic", scen, duration=1200.0,
+    tr = run(plant, scen, params=p, duration=1200.0,
              gains=jc.controllers.ConstantGains(X_p=0.113, X_f=0.49), save_every=1000)
     fs = tr.final_state
     assert abs(float(fs.omega_p) - wp) < 1e-3 and abs(float(fs.omega_f) - wf) < 1e-3
     # Slowest thermal time constant ~ (C_e + C_r)/(M2 w_f) = 120 s: 1200 s is 10 of them.
     assert abs(float(fs.dT_e + p.T_ref) - T_e) < 1e-3
     assert abs(float(fs.dT_r + p.T_ref) - T_r) < 1e-3
-    P_hyd = (p.pump.B_m * wp + p.pump.T_L0) * wp + (p.fan.B_m * wf + p.fan.T_L0) * wf
+    P_hyd = sum((m.B_m * w + load_torque(w, m)) * w for m, w in ((p.pump, wp), (p.fan, wf)))
     m = jc.metrics(tr)
     assert 100.0 < float(m["p_sys_settled_W"]) < 200.0
     assert abs(float(m["p_sys_settled_W"]) - P_hyd) / P_hyd < 2e-3
@@ -95,9 +108,12 @@ def _check_substeps(plant, scenario):
     b = run(plant, scenario, substeps=4 * base)
     assert int(a.first_bad) == -1 and bool(a.sound)
     assert np.max(np.abs(np.asarray(a.T_e - b.T_e))) < 1e-4
-    for name in ("P_Lp", "P_Lf"):
+    p = jc.bench()
+    for name, P_S in (("P_Lp", p.pump.P_S), ("P_Lf", p.fan.P_S)):
         pa, pb = np.asarray(getattr(a.state, name)), np.asarray(getattr(b.state, name))
-        assert np.max(np.abs(pa - pb) / np.abs(pb)) < 1e-3, name
+        # relative to |P_L|, floored at 1 % of P_S: a motor at rest under a fan-law load has
+        # P_L = 0 (0/0 otherwise)
+        assert np.max(np.abs(pa - pb) / np.maximum(np.abs(pb), 0.01 * P_S)) < 1e-3, name
 
 
 def test_initial_pressures_are_steady():
@@ -105,7 +121,8 @@ def test_initial_pressures_are_steady():
     state = jc.get_plant("hydraulic").init_state(p, jc.get_scenario("paper-test2").init, float)
     assert abs(float(state.P_Lp) - float(steady_pressure(40.0, p.pump))) < 1e-6
     # D_m P = B_m w + T_L: the motor torque balance of eq. (8)
-    assert abs(p.fan.D_m * float(state.P_Lf) - (p.fan.B_m * 150.0 + p.fan.T_L0)) < 1e-9
+    torque = p.fan.B_m * 150.0 + float(load_torque(150.0, p.fan))
+    assert abs(p.fan.D_m * float(state.P_Lf) - torque) < 1e-9
 
 
 def test_valve_static_inverse_realises_opening_at_calibration():
