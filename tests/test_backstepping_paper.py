@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxcool import Command, Measurement, Reference, _params
+from jaxcool import Command, Measurement, Reference, _params, constant_loads
 from jaxcool._pytree import replace
 from jaxcool.controllers import _backstepping_paper as bp
 
@@ -587,7 +587,9 @@ def test_guards_keep_values_and_gradients_finite(scenario, T_ed):
 
 
 def test_openings_are_clipped_and_flagged():
-    P, K = f64(_params.bench()), f64(bp.BacksteppingGains())
+    # The published law is designed for constant load torques (f_p = B_m w + T_L): the paper's
+    # loads, not the bench's fan-law default.
+    P, K = f64(constant_loads(_params.bench())), f64(bp.BacksteppingGains())
     law = lambda m, T_ed: _outputs_jit(P, K, m, Reference(T_ed=jnp.asarray(T_ed)))[1]  # noqa: E731
     # In (14) the opening decelerates the motor, so a pump far above its target asks for
     # u_p > M_p (valve nearly starved here, M_p at its floor) ...
@@ -686,7 +688,9 @@ def reduced_f(motor):
 
 
 def test_bench_steady_state_and_magnitudes():
-    P, K = f64(_params.bench()), f64(bp.BacksteppingGains())
+    # The published law is designed for constant load torques (f_p = B_m w + T_L): the paper's
+    # loads, not the bench's fan-law default.
+    P, K = f64(constant_loads(_params.bench())), f64(bp.BacksteppingGains())
     Q_in, T_inf, T_ed = 12e3, 300.0, 322.0
     ref = Reference(T_ed=jnp.asarray(T_ed))
     fp, ff = reduced_f(P.pump), reduced_f(P.fan)

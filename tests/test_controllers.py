@@ -42,7 +42,9 @@ def test_published_pump_law_is_unstable_on_the_physical_pump(omega_p0, direction
     """On the hydraulic plant the spool opening speeds the pump up, while the published u_p
     (eq. 19, designed on eq. 14 where it slows it down) opens the valve when the pump is too
     fast: positive feedback. Depending on the start the pump stalls (valve shut, P_L decays) or
-    runs away at full opening past its 150 rad/s limit (docs/model.md §5.3)."""
+    runs away at full opening to its hardware limit, far above the ~42 rad/s it should hold
+    (docs/model.md §5.3): the supply's top speed under the fan-law load (111.8 rad/s), below
+    its 150 rad/s rating, which the flow regulator keeps it under."""
     s = jc.get_scenario("paper-test2")
     scen = dataclasses.replace(s, duration=20.0,
                                init=dataclasses.replace(s.init, omega_p=omega_p0))
@@ -51,7 +53,10 @@ def test_published_pump_law_is_unstable_on_the_physical_pump(omega_p0, direction
     wp = np.asarray(tr.state.omega_p)
     Xp = np.asarray(tr.command.X_p)[-50:]
     if direction == "runaway":
-        assert wp[-1] > 200.0 and np.all(Xp == 1.0)
+        p = jc.bench()
+        top = float(jc._motor.supply_top_speed(p.pump))
+        assert wp[-1] > 0.97 * min(top, p.omega_p_max) and np.all(Xp == 1.0)
+        assert np.max(wp) <= p.omega_p_max
     else:
         assert wp[-1] < 5.0 and np.all(Xp == 0.0)
 

@@ -144,9 +144,15 @@ def test_noise_is_reproducible_and_per_sample():
     c = run("hydraulic", scen, noise=True, save_every=1, key=8)
     np.testing.assert_array_equal(np.asarray(a.meas.T_e), np.asarray(b.meas.T_e))
     assert not np.allclose(np.asarray(a.meas.T_e), np.asarray(c.meas.T_e))
-    resid = np.asarray(a.meas.T_e - a.T_e)
+    # The noise rides on the lagged sensor's reading (bench: tau_T = 2.5 s), not on T_e itself.
+    p = jc.bench()
+    resid = np.asarray(a.meas.T_e - (a.state.sensor.T_e + p.T_ref))
     assert 0.03 < resid.std() < 0.06  # sigma = sqrt(1e-5 / 5e-3) = 0.0447 K
-    np.testing.assert_array_equal(np.asarray(a.meas.P_Lp), np.asarray(a.state.P_Lp))
+    # The pressure transducers' own white noise, sigma_P (bench: 10 kPa).
+    resid_P = np.asarray(a.meas.P_Lp - a.state.P_Lp)
+    assert 0.8 * p.sensor.sigma_P < resid_P.std() < 1.2 * p.sensor.sigma_P
+    quiet = run("hydraulic", scen, noise=False, save_every=1, key=7)
+    np.testing.assert_array_equal(np.asarray(quiet.meas.P_Lp), np.asarray(quiet.state.P_Lp))
 
 
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
