@@ -291,7 +291,9 @@ def bench() -> PlantParams:
         # printed 60 N*cm at the 12 kW point, as a fan's (fan law) T ~ omega^2
         T_L0=0.0,
         T_L2=0.60 / QUADRATIC_NOMINAL_SPEED["fan"] ** 2,
-        G_cv=4.0e-10,  # largest RK4-40 keeps stable: -0.70 MPa at 150 rad/s (docs/model.md §3.5)
+        # RK4-40 keeps it trusted up to beta +20 % (the uncertainty spec's range): -0.84 MPa at
+        # 150 rad/s (docs/model.md §3.5)
+        G_cv=3.33e-10,
         J=2.0e-2,  # ~0.4 m fan blade (GUESS; printed 1.13e-4 is a rotor's)
         V_t=3.68e-5,  # printed 3.68e4, read as mm^3
         w=3.62e-3,

@@ -29,7 +29,6 @@ from .setup import resolve
 
 STUDIES = ("fig3", "test1", "test2", "table3")
 #: The paper's ideal sensors (no lag, noise-free pressures), as ``--set`` overrides.
-PAPER_SENSORS = {"sensor.tau_T": 0.0, "sensor.sigma_P": 0.0}
 #: Closed-loop runs per study (the progress bar's length).
 RUNS = {"fig3": 2, "test1": 1, "test2": 6, "table3": 6}
 
@@ -53,13 +52,11 @@ def run_case(plant: str, controller: str, scenario: str, params: Any = None, gai
     """One closed-loop run; returns the saved signals (every 0.5 s) and the metrics."""
     opts = opts or Options()
     sim = {"save_every": 100, **({"solver": opts.solver} if opts.solver else {})}
-    # The paper plant reproduces the paper's simulation: its model in every piece (constant
-    # loads, ideal temperature sensors, noise-free pressures; docs/model.md §11).
-    paper = plant == "paper"
+    # The paper plant reproduces the paper's simulation: ``resolve`` gives it the paper's model
+    # in every piece (constant loads, ideal temperature sensors, noise-free pressures;
+    # docs/model.md §11).
     st = resolve(plant, controller, "bench" if params is None else params, scenario,
                  duration=opts.duration, settle=opts.settle, sim=sim,
-                 load="constant" if paper else None,
-                 overrides=PAPER_SENSORS if paper else None,
                  names={"duration": "--duration"})  # fmt: skip
     opts.notices += [n for n in st.notices if n not in opts.notices]
     s, g = st.scenario, st.gains if gains is None else gains

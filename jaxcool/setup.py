@@ -66,6 +66,11 @@ class Study:
         return self.plant, self.controller, self.params, self.gains, self.scenario
 
 
+#: The paper's ideal sensors (docs/model.md §11): no temperature lag, noise-free pressures.
+#: ``resolve`` applies them, and constant loads, to the ``paper`` plant unless overridden.
+PAPER_SENSORS = {"sensor.tau_T": 0.0, "sensor.sigma_P": 0.0}
+
+
 def _loads(params: Any, quadratic: bool) -> Any:
     def q(motor: Any, omega_nom: float) -> Any:
         T_nom = motor.T_L0 + motor.T_L2 * omega_nom**2  # the torque at the nominal speed
@@ -293,6 +298,9 @@ def resolve(plant: str = "hydraulic", controller: str = "backstepping", params: 
 
     plant_, controller_ = get_plant(plant), get_controller(controller)
     check_compatible(plant_, controller_, nm("controller"))
+    if plant_.name == "paper":  # the paper's model in every piece, unless asked otherwise
+        load = "constant" if load is None else load
+        overrides = {**PAPER_SENSORS, **(overrides or {})}
     p = load_params(params, overrides, load, source)
     sc, notice = shorten_with_notice(load_scenario(scenario, source), duration, settle,
                                      nm("duration"))  # fmt: skip

@@ -13,7 +13,7 @@ import pytest
 
 import jaxcool as jc
 from jaxcool.cli import main
-from jaxcool.reproduce import PAPER_SENSORS
+from jaxcool.setup import PAPER_SENSORS
 from jaxcool.setup import load_params, scenario_params
 from jaxcool.tuning import (
     ConfigError,
