@@ -234,3 +234,16 @@ def test_bench_loads_are_quadratic_and_constant_recovers_the_printed_torques():
     c = jc.constant_loads(p)
     assert (c.pump.T_L0, c.fan.T_L0, c.fan.T_L2) == pytest.approx((0.30, 0.60, 0.0))
     assert jc.quadratic_loads(c).fan.T_L2 == pytest.approx(p.fan.T_L2)
+
+
+def test_paper_plant_gets_the_papers_model_in_every_piece_unless_overridden():
+    """resolve gives the `paper` plant constant loads and ideal sensors (docs/model.md §11);
+    an explicit override still wins, and the physical plants keep the physical defaults."""
+    paper = resolve(plant="paper", controller="backstepping-paper").params
+    assert paper.sensor.tau_T == 0.0 and paper.sensor.sigma_P == 0.0
+    assert paper.pump.T_L2 == 0.0 and paper.fan.T_L2 == 0.0 and paper.fan.T_L0 > 0.0
+    lagged = resolve(plant="paper", controller="backstepping-paper",
+                     overrides={"sensor.tau_T": 2.0}, load="quadratic").params  # fmt: skip
+    assert lagged.sensor.tau_T == 2.0 and lagged.fan.T_L2 > 0.0 and lagged.fan.T_L0 == 0.0
+    physical = resolve(plant="hydraulic").params
+    assert physical.sensor.tau_T == 2.5 and physical.fan.T_L2 > 0.0
