@@ -49,6 +49,17 @@ class Accumulator:
     guard: Any  # samples where any controller guard acted
     limit: Any  # total limit events (valve clips + controller-reported limits)
     lse_s: Any  # log sum exp(|err| / tau) after settling (the smooth peak, see ``soft_peak``)
+    # Valve activity: the applied openings' change dX between consecutive samples (none at the
+    # first sample), squared (the smooth cost term) and absolute (the travel, in strokes).
+    X_p_prev: Any  # the applied pump-valve opening of the previous sample [-]
+    X_f_prev: Any  # the applied fan-valve opening of the previous sample [-]
+    dX2_p: Any  # sum of dX_p^2
+    dX2_f: Any  # sum of dX_f^2
+    travel_p: Any  # sum of |dX_p| [strokes]
+    travel_f: Any  # sum of |dX_f| [strokes]
+    travel_p_s: Any  # sum of |dX_p| after settling [strokes]
+    travel_f_s: Any  # sum of |dX_f| after settling [strokes]
+    excess: Any  # sum of the controller-reported squared target excess (``TARGET_EXCESS``)
 
 
 #: Start of the running log-sum-exp: a finite stand-in for log(0), so that values and gradients
@@ -58,19 +69,33 @@ _LSE_FLOOR = -1.0e30
 _ABS_EPS = 1.0e-6
 
 
+#: The ``ControllerInfo.signals`` key under which a controller reports the squared excess of
+#: its unclipped speed targets beyond their limits, each normalised by its limit (sum over the
+#: targets, 0 when none is clipped); the ``target_excess`` metric is its mean over samples.
+#: A controller that reports nothing adds 0.
+TARGET_EXCESS = "target_excess"
+
+
 def init_accumulator(dtype: Any) -> Accumulator:
     z = jnp.zeros((), dtype)
-    return Accumulator(z, z, z, z, z, z, z, z, z, z, z, z, z + _LSE_FLOOR)
+    return Accumulator(z, z, z, z, z, z, z, z, z, z, z, z, z + _LSE_FLOOR, z, z, z, z, z, z, z,
+                       z, z)  # fmt: skip
 
 
 def accumulate(acc: Accumulator, err: Any, settled: Any, d_energy: Any, sat: Any, guard: Any,
-               limit: Any, tau: float = 0.05) -> Accumulator:  # fmt: skip
+               limit: Any, tau: float = 0.05, X: Any = None, excess: Any = 0.0
+               ) -> Accumulator:  # fmt: skip
     """Add one control sample: tracking error ``err`` = T_ed - T_e [K] at the sample instant;
-    ``tau`` [K] is the temperature of the soft peak."""
+    ``tau`` [K] is the temperature of the soft peak; ``X``: the applied openings (X_p, X_f)
+    (None: no valve accounting); ``excess``: the controller's ``TARGET_EXCESS`` signal."""
     a = jnp.abs(err)
     s = settled.astype(err.dtype)
     smooth_abs = jnp.sqrt(err * err + _ABS_EPS**2)
     lse_s = jnp.where(settled, jnp.logaddexp(acc.lse_s, smooth_abs / tau), acc.lse_s)
+    X_p, X_f = (acc.X_p_prev, acc.X_f_prev) if X is None else X
+    first = acc.n == 0  # no change before the first sample
+    dX_p = jnp.where(first, 0.0, X_p - acc.X_p_prev)
+    dX_f = jnp.where(first, 0.0, X_f - acc.X_f_prev)
     return replace(
         acc,
         n=acc.n + 1.0, sum_abs=acc.sum_abs + a, sum_sq=acc.sum_sq + err * err,
@@ -79,6 +104,10 @@ def accumulate(acc: Accumulator, err: Any, settled: Any, d_energy: Any, sat: Any
         peak_s=jnp.maximum(acc.peak_s, s * a), hyd_energy_s=acc.hyd_energy_s + s * d_energy,
         sat=acc.sat + sat.astype(err.dtype), guard=acc.guard + (guard > 0).astype(err.dtype),
         limit=acc.limit + limit, lse_s=lse_s,
+        X_p_prev=X_p, X_f_prev=X_f, dX2_p=acc.dX2_p + dX_p * dX_p,
+        dX2_f=acc.dX2_f + dX_f * dX_f, travel_p=acc.travel_p + jnp.abs(dX_p),
+        travel_f=acc.travel_f + jnp.abs(dX_f), travel_p_s=acc.travel_p_s + s * jnp.abs(dX_p),
+        travel_f_s=acc.travel_f_s + s * jnp.abs(dX_f), excess=acc.excess + excess,
     )  # fmt: skip
 
 
@@ -103,6 +132,15 @@ def metrics(traj: Any) -> dict[str, Any]:
     ``p_supply_W``: the mean of P_S Q_S drawn from the two supplies (valve throttling included); ``saturation_fraction``: the
     fraction of control samples at which an actuator limit acted; ``soft_peak_K``: the smooth
     peak of ``soft_peak`` (differentiable, below ``eta_ess_K``).
+
+    Valve activity, from the applied openings' change dX between consecutive control samples:
+    ``valve_travel_p_per_s``, ``valve_travel_f_per_s``: sum |dX| / duration, full strokes per
+    second (``_settled`` after the settling time); ``valve_activity_per_s2``: the mean squared
+    opening rate (dX_p / dt)^2 + (dX_f / dt)^2 over the samples [1/s^2], a smooth measure of
+    the same activity for a cost (the travel's |dX| has no gradient at dX = 0).
+    ``target_excess``: the mean over samples of the controller's ``TARGET_EXCESS`` signal, the
+    squared excess of its unclipped speed targets beyond their limits (smooth, unlike
+    ``saturation_fraction``, which counts samples).
     """
     acc = traj.acc
     T = traj.duration
@@ -125,6 +163,12 @@ def metrics(traj: Any) -> dict[str, Any]:
         "saturation_fraction": acc.sat / acc.n,
         "guard_fraction": acc.guard / acc.n,
         "soft_peak_K": soft_peak(acc, traj.soft_peak_tau),
+        "valve_travel_p_per_s": acc.travel_p / T,
+        "valve_travel_f_per_s": acc.travel_f / T,
+        "valve_travel_p_settled_per_s": acc.travel_p_s / (n_s * traj.control_dt),
+        "valve_travel_f_settled_per_s": acc.travel_f_s / (n_s * traj.control_dt),
+        "valve_activity_per_s2": (acc.dX2_p + acc.dX2_f) / (acc.n * traj.control_dt**2),
+        "target_excess": acc.excess / acc.n,
     }
 
 

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from ._actuator import clip_opening
 from ._integrate import PLANT_AWARE, SOLVERS
-from ._metrics import Accumulator, Outcome, accumulate, init_accumulator
+from ._metrics import TARGET_EXCESS, Accumulator, Outcome, accumulate, init_accumulator
 from ._params import PlantParams, cast
 from ._pytree import pytree_dataclass, static_field
 from ._scenario import Scenario
@@ -357,7 +357,8 @@ def simulate(
         T_e = params.T_ref + c.state.dT_e
         acc = accumulate(c.acc, cs.T_ed - T_e, cs.t >= settle, d_energy,
                          (cs.n_clipped > 0) | (limit > 0), guard, limit + cs.n_clipped,
-                         config.soft_peak_tau)  # fmt: skip
+                         config.soft_peak_tau, (cs.applied.X_p, cs.applied.X_f),
+                         cs.info.signals.get(TARGET_EXCESS, 0.0))  # fmt: skip
         record = _Record(t=cs.t, state=c.state, meas=cs.meas, command=cs.applied, T_ed=cs.T_ed,
                          dist=cs.dist, info=cs.info)  # fmt: skip
         return _Carry(new_state, new_quad, cs.cstate, acc, outcome, first_bad, trust), record

@@ -32,7 +32,8 @@ from typing import Any, ClassVar
 import jax.numpy as jnp
 
 from .._params import bench
-from .._pytree import pytree_dataclass
+from .._metrics import TARGET_EXCESS
+from .._pytree import pytree_dataclass, replace
 from .._signals import Command, ControllerInfo, Reference
 from ._backstepping_paper import BacksteppingGains, BacksteppingPaper, backstepping_paper_law
 from ._base import Controller
@@ -67,6 +68,10 @@ class CorrectedGains:
     rate_p: Any = 0.0  # soft rate limit of the pump speed target [rad/s^2]
     rate_f: Any = 0.0  # soft rate limit of the fan speed target [rad/s^2]
     K_Ie: Any = 0.0  # integral action on eta_e [W/(K*s)]: shifts the set-point by (K_Ie/K_e) int eta_e
+    # Design set-points (``Backstepping.setpoints``), dynamic so that they can be tuned
+    # (bounded: docs/tuning.md, "Set-points"):
+    T_vro: Any = 317.0  # radiator set-point offset [K] (Table 2)
+    omega_po: Any = 0.0  # nominal (and minimum) pump speed [rad/s]; 0: the plant's omega_po
 
     def pump_loop(self) -> tuple[Any, Any, Any, Any]:
         """The pump loop's (K_w, K_P, K_I, K_IP)."""
@@ -104,8 +109,11 @@ class Backstepping(Controller):
     #: pressure dampings make V_m decrease; the integral gains may be 0 (the stateless law).
     positive_gains: ClassVar[tuple[str, ...]] = ("K_e", "K_r", "K_p", "K_f", "K_Pp", "K_Pf")
     nonnegative_gains: ClassVar[tuple[str, ...]] = ("K_Ip", "K_If", "K_IPp", "K_IPf", "tau_T",
-                                                    "rate_p", "rate_f", "K_Ie")
-    T_vro: float = 317.0  # [K]
+                                                    "rate_p", "rate_f", "K_Ie", "T_vro",
+                                                    "omega_po")  # fmt: skip
+    #: Gains that are design set-points, not loop gains: the tuner bounds them (a scaled
+    #: sigmoid) instead of working in their log, and tunes them only when named.
+    setpoints: ClassVar[tuple[str, ...]] = ("T_vro", "omega_po")
     delta1: float = 0.5  # floor of T_e - T_r [K]
     delta2: float = 2.0  # floor of T_e - T_inf [K]
     theta: float = 2.0e4  # weight of the speed loops in V [K] (design doc §4.2)
@@ -126,6 +134,9 @@ class Backstepping(Controller):
                               omega_fd=z)  # fmt: skip
 
     def __call__(self, t, meas, ref, state, params, gains, dt):
+        # The nominal pump speed: the gains' when set (> 0), else the plant's (the scenario's).
+        params = replace(params, omega_po=jnp.where(gains.omega_po > 0, gains.omega_po,
+                                                    params.omega_po))  # fmt: skip
         started = state.filt.started
         meas, filt = filter_temperatures(meas, state.filt, gains.tau_T, dt)
         # Integral action as a set-point shift: u_e = K_e eta_e + K_Ie int eta_e exactly, and
@@ -134,7 +145,7 @@ class Backstepping(Controller):
         th = backstepping_paper_law(
             meas, shifted, params,
             BacksteppingGains(K_e=gains.K_e, K_r=gains.K_r, K_p=gains.K_p, K_f=gains.K_f),
-            BacksteppingPaper(T_vro=self.T_vro, delta1=self.delta1, delta2=self.delta2),
+            BacksteppingPaper(T_vro=gains.T_vro, delta1=self.delta1, delta2=self.delta2),
         )  # fmt: skip
         M = params.M1 * params.omega_po
         M1D = params.M1 * jnp.maximum(meas.T_e - meas.T_r, self.delta1)
@@ -168,9 +179,16 @@ class Backstepping(Controller):
         # conditional integration (anti-windup): hold while a thermal-layer target is clipped
         clipped = lim["limit_fan_off"] | lim["limit_omega_pd"] | lim["limit_omega_fd"]
         xi_e = jnp.where(clipped, state.xi_e, state.xi_e + dt * (ref.T_ed - meas.T_e))
+        # The unclipped targets of the commutation (18) (``th``'s are clipped): their excess
+        # beyond the clip, relative to the motor's rated speed, squared (smooth in the gains).
+        raw_pd = params.omega_po + jnp.maximum(-th.u_e, 0.0) / M1D
+        raw_fd = jnp.maximum(th.F, 0.0) / M2Di
+        excess = (((raw_pd - th.omega_pd) / params.omega_p_max) ** 2
+                  + ((raw_fd - th.omega_fd) / params.omega_f_max) ** 2)  # fmt: skip
         signals = {
             "case": th.case.astype(dtype), "omega_pd": omega_pd, "omega_fd": omega_fd,
             "T_vr": th.T_vr, "u_e": th.u_e, "F": th.F, "P_Ldp": pump.P_Ld, "P_Ldf": fan.P_Ld,
+            TARGET_EXCESS: excess.astype(dtype),
         }  # fmt: skip
         new = CorrectedState(pump=xi_p, fan=xi_f, filt=filt, xi_e=xi_e, omega_pd=omega_pd,
                              omega_fd=omega_fd)  # fmt: skip
