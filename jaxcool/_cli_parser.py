@@ -101,6 +101,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--grad-worst", type=int, default=0, metavar="K",
                     help="also the gradient sensitivity of the K worst samples (forward-mode AD)")
     sw.add_argument("--no-plots", action="store_true", help="write no PNG plots")
+    sw.add_argument("--no-bound", action="store_true",
+                    help="skip each sample's open-valve lower bound (a second batch with both "
+                         "valves fully open; default: on, as bound = true in the config)")
     hosts = sw.add_argument_group("several processes (jax.distributed): run the same command "
                                   "in each, with its --process-id; process 0 writes --out")
     hosts.add_argument("--coordinator", metavar="HOST:PORT",

@@ -278,7 +278,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     _join_processes(args)  # before anything starts jax's backends
 
-    from . import _params
+    from . import _params, sweep
     from ._scenario import scenario_to_dict
     from ._summaries import sweep_lines
     from .io.files import to_python
@@ -311,6 +311,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     _notify(study.notices)
     plant, controller, params, gains, scenario = study.loop
     config = study.sim
+    bound = cfg.bound and not args.no_bound
+    if bound and (why := sweep.bound_skip_reason(plant)):
+        _notify([why])
+        bound = False
     devices = jax.local_devices()
     if args.devices is not None:
         if args.devices > len(devices):
@@ -328,8 +332,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     result = run_sweep(plant, controller, params_d, gains, scenario, spec, n,
                        jax.random.PRNGKey(seed), config, chunk=args.chunk, devices=devices,
                        progress=lead and not args.no_progress, envelope_points=cfg.envelope_points,
-                       grad_worst=args.grad_worst,
-                       controller_model=cfg.controller_model)  # fmt: skip
+                       grad_worst=args.grad_worst, controller_model=cfg.controller_model,
+                       bound=bound)  # fmt: skip
     wall = time.perf_counter() - t0
     if not lead:
         print(f"sweep: process {jax.process_index()} of {jax.process_count()} done in "
@@ -339,7 +343,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         "description": cfg.description, "plant": plant.label, "controller": controller.name,
         "params_name": cfg.params, "load": cfg.load, "n": n, "seed": seed,
         "chunk": result.info["chunk"], "devices": len(devices), "noise": config.noise,
-        "controller_model": cfg.controller_model,
+        "controller_model": cfg.controller_model, "bound": bound,
         "sim": {k: v for k, v in dataclasses.asdict(config).items() if v is not None},
         "gains": to_python(dataclasses.asdict(gains)) if dataclasses.is_dataclass(gains) else {},
         "params": _params.to_dict(params), "scenario": scenario_to_dict(scenario),
@@ -353,7 +357,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     print(f"sweep {scenario.name} | {plant.label} | {controller.name} | {cfg.params}: {n} "
           f"samples ({summary['n_failed']} failed) in {wall:.1f} s (compile "
           f"{info['compile_s']:.1f} s), {info['devices']} device(s), chunks of {info['chunk']}")  # fmt: skip
-    print("\n".join(sweep_lines(summary, SUMMARY_METRICS, n)))
+    print("\n".join(sweep_lines(summary, SUMMARY_METRICS, n) + sweep.bound_lines(summary)))
     print(f"  results in {out}/")
     return 0
 

@@ -168,7 +168,8 @@ def test_cli_sweep_uses_one_cpu_device_per_core(tmp_path):
     vmapped batch on about one core per device); XLA_FLAGS, when it sets the count, wins."""
     cores = len(os.sched_getaffinity(0))
     code = ("import sys; from jaxcool.cli import main; sys.exit(main(['sweep', '--n', '4', "
-            "'--duration', '0.2', '--no-plots', '--no-progress', '--out', sys.argv[1]]))")
+            "'--duration', '0.2', '--no-plots', '--no-progress', '--no-bound', '--out', "
+            "sys.argv[1]]))")  # fmt: skip
     for flags, want in (("", cores), ("--xla_force_host_platform_device_count=1", 1)):
         env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
         env.update({"JAX_PLATFORMS": "cpu"}, **({"XLA_FLAGS": flags} if flags else {}))
@@ -302,9 +303,9 @@ def test_cli_sweep_matches_the_api_and_rejects_bad_input(base, tmp_path, capsys)
     cfg = tmp_path / "sweep.toml"
     cfg.write_text('controller = "pid"\nscenario = "paper-test2"\nduration = 2.0\n'
                    f'seed = 11\nn = {N}\n[gains]\nK_P = 0.26\n')  # fmt: skip
-    out = tmp_path / "out"
+    out = tmp_path / "out"  # (the open-valve bound's command line: test_sweep_bound.py)
     assert main(["sweep", "--config", str(cfg), "--out", str(out), "--no-progress",
-                 "--no-plots"]) == 0  # fmt: skip
+                 "--no-plots", "--no-bound"]) == 0  # fmt: skip
     printed = capsys.readouterr().out
     assert f"{N} samples (0 failed)" in printed and "eta_ess_K" in printed
     rows = list(csv.DictReader(open(out / "samples.csv")))

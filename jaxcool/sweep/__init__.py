@@ -1,8 +1,12 @@
 """Monte Carlo sweeps: N closed-loop runs over sampled uncertainty, chunked and sharded over the
-devices (``docs/sweeps.md``). ``run_sweep`` runs one; ``summarize`` and ``envelope`` reduce it;
-``write_sweep`` writes its files; ``read_sweep_config`` reads ``jaxcool sweep --config``;
+devices (``docs/sweeps.md``). ``run_sweep`` runs one (``bound=True``: with each sample's
+open-valve lower bound; ``bound_skip_reason`` says where none applies); ``summarize`` and
+``envelope`` reduce it; ``write_sweep`` writes its files; ``read_sweep_config`` reads ``jaxcool sweep --config``;
 ``join_processes`` makes one sweep run over several processes (``jax.distributed``)."""
 
+from ._bound import OPEN_GAINS as OPEN_GAINS
+from ._bound import bound_lines as bound_lines
+from ._bound import bound_skip_reason as bound_skip_reason
 from ._config import SweepConfig as SweepConfig
 from ._config import SweepConfigError as SweepConfigError
 from ._config import read_sweep_config as read_sweep_config
@@ -20,6 +24,7 @@ from ._shard import per_sample_bytes as per_sample_bytes
 from ._shard import plan_chunk as plan_chunk
 from ._stats import ENVELOPE_PERCENTILES as ENVELOPE_PERCENTILES
 from ._stats import SUMMARY_METRICS as SUMMARY_METRICS
+from ._stats import bound_summary as bound_summary
 from ._stats import envelope as envelope
 from ._stats import spearman as spearman
 from ._stats import stats as stats

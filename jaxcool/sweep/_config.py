@@ -21,7 +21,8 @@ class SweepConfig:
     """A validated sweep config. ``params`` and ``scenario`` are bundled names or paths
     (resolved against the config's folder; ``scenario`` may be an inline table), ``gains``
     overrides of the controller's defaults, ``sim`` a ``[sim]`` table of ``SimConfig`` fields
-    (``jaxcool.setup.sim_config`` checks it)."""
+    (``jaxcool.setup.sim_config`` checks it). ``bound``: also each sample's open-valve lower bound
+    and excess error (``run_sweep``'s ``bound``), where the plant has one."""
 
     description: str = ""
     plant: str = "hydraulic"
@@ -38,6 +39,7 @@ class SweepConfig:
     noise: bool = True
     envelope_points: int = 600
     controller_model: str = "nominal"
+    bound: bool = True
     sim: dict[str, Any] = dataclasses.field(default_factory=dict)
     source: str = ""
 
@@ -87,5 +89,6 @@ def read_sweep_config(path: Any = None) -> SweepConfig:
         noise=t.boolean("noise", True),
         envelope_points=t.number("envelope_points", 600, lo=1, integer=True),
         controller_model=t.choice("controller_model", CONTROLLER_MODELS, "nominal"),
+        bound=t.boolean("bound", True),
         sim=dict(sim), source="" if path is None else str(path),
     )  # fmt: skip

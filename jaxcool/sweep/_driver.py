@@ -24,6 +24,14 @@ from ..controllers import Controller
 from ..io.sweep_files import write_sweep_files
 from ..plants import Plant
 from ..uncertainty import CONTROLLER_MODELS, Samples, UncertaintySpec, apply, check_spec, draw
+from ._bound import (
+    OPEN_GAINS,
+    OPEN_VALVES,
+    bound_from_peak,
+    bound_skip_reason,
+    reference_shift,
+    shifted_reference,
+)
 from ._result import SweepResult, failed_mask
 from ._shard import (
     DEFAULT_MEMORY_BUDGET,
@@ -58,6 +66,7 @@ def run_sweep(
     grad_worst: int = 0,
     grad_metric: str = "rms_error_settled_K",
     controller_model: str = "nominal",
+    bound: bool = False,
 ) -> SweepResult:
     """Run samples ``start .. start + n - 1`` of ``spec`` around (``params``, ``scenario``).
 
@@ -83,6 +92,11 @@ def run_sweep(
       the nominal ``params``, as a controller designed on the model and run on a bench that
       differs from it; ``"plant"``: each sample's own parameters (a perfectly informed law,
       which hides the model error that the sweep is meant to expose).
+    - ``bound``: also run each sample with both valves fully open (``_bound``: the same
+      samples, chunks and devices; about one more sweep of the cheap constant law) and add
+      ``metrics["bound_K"]`` (NaN where that run is not sound) and ``metrics["excess_K"]`` =
+      eta_ess - bound; ``info`` gets its ``bound_compile_s`` and ``bound_run_s``. Only on the
+      physical plants (``bound_skip_reason``; ValueError on the others).
 
     **Returns:** a ``SweepResult`` (host arrays). Raises ``ValueError`` for a spec that leaves
     the valid parameter ranges (before any simulation).
@@ -105,6 +119,8 @@ def run_sweep(
     devices = tuple(devices if devices is not None else default_devices())
     if not devices:
         raise ValueError("devices is empty: give at least one device")
+    if bound and (why := bound_skip_reason(plant)):
+        raise ValueError(why)
     check_spec(spec, params, scenario, config.noise_sigma)
     model = params if controller_model == "nominal" else None
     flags = varying_scenario_leaves(spec, scenario)  # the rest is shared by every sample
@@ -115,8 +131,10 @@ def run_sweep(
     n_saved = int(round(scenario.duration / config.control_dt)) // config.save_every
     stride = max(1, math.ceil(n_saved / envelope_points))
 
+    shift = reference_shift(scenario) if bound else 0.0
     parts: list[tuple] = []
-    compile_s, t_run = 0.0, time.perf_counter()
+    twin: list[tuple] = []
+    compile_s, b_compile_s, b_run_s, t_run = 0.0, 0.0, 0.0, time.perf_counter()
     bar = tqdm(total=n, desc="sweep", unit="run", disable=not progress, leave=False)
     try:
         for c0 in range(0, n, chunk):
@@ -136,13 +154,24 @@ def run_sweep(
             m, st, T_e = fetch(fn(*args))
             keep = min(chunk, n - c0)
             cut = lambda x, k=keep: x[:k]  # noqa: E731
+            if bound:  # the same samples with both valves open, on the same runner
+                t0 = time.perf_counter()
+                fn, args = prepare(plant, OPEN_VALVES, config, stride, key, devices,
+                                   shifted_reference(host, shift), OPEN_GAINS, model, flags,
+                                   kind="peak")  # fmt: skip
+                if c0 == 0:
+                    fn.lower(*args).compile()
+                    b_compile_s += time.perf_counter() - t0
+                t1 = time.perf_counter()
+                twin.append(tuple(cut(x) for x in fetch(fn(*args))))
+                b_run_s += time.perf_counter() - t1 + (t1 - t0 if c0 else 0.0)
             parts.append((cut(idx), jax.tree_util.tree_map(cut, host.values),
                           cut(host.noise_scale), jax.tree_util.tree_map(cut, m),
                           jax.tree_util.tree_map(cut, st), cut(T_e)))  # fmt: skip
             bar.update(keep)
     finally:
         bar.close()
-    run_s = time.perf_counter() - t_run - compile_s
+    run_s = time.perf_counter() - t_run - compile_s - b_compile_s - b_run_s
 
     def cat(j: int) -> Any:
         return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *[p[j] for p in parts])
@@ -158,8 +187,14 @@ def run_sweep(
               "device_kind": str(devices[0].device_kind),
               "compile_s": compile_s, "run_s": run_s, "envelope_stride": stride,
               "plant": plant.label, "controller": controller.name, "scenario": scenario.name,
-              "duration_s": float(scenario.duration), "controller_model": controller_model},
+              "duration_s": float(scenario.duration), "controller_model": controller_model,
+              "bound": bool(bound)},
     )  # fmt: skip
+    if bound:
+        b = bound_from_peak(np.concatenate([p for p, _ in twin]),
+                            np.concatenate([s for _, s in twin]), shift)  # fmt: skip
+        result.metrics = {**m, "bound_K": b, "excess_K": m["eta_ess_K"] - b}
+        result.info |= {"bound_compile_s": b_compile_s, "bound_run_s": b_run_s}
     if grad_worst > 0:
         result.sensitivity = gradient_sensitivity(
             plant, controller, params, gains, scenario, spec, key, config, result, grad_worst,

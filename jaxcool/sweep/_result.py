@@ -15,9 +15,10 @@ class SweepResult:
     ``index`` (N,): sample indices; ``values``: each sampled quantity (N,) in the spec's order
     (a parameter's SI value, a scenario level [W or K], a noise sigma); ``noise_scale`` (N,);
     ``metrics``, ``status``: ``jaxcool.metrics`` and ``jaxcool.status`` per sample, (N,)
-    each; ``failed`` (N,) bool; ``t`` (n_env,) [s], ``T_ed`` (n_env,) [K] (nominal reference)
-    and ``T_e`` (N, n_env) [K]: the decimated engine temperature; ``info``: how it ran (n,
-    chunk, chunks, devices, compile and run seconds); ``sensitivity``: see ``run_sweep``'s
+    each (``run_sweep(bound=True)`` adds the metrics ``bound_K`` and ``excess_K``);
+    ``failed`` (N,) bool; ``t`` (n_env,) [s], ``T_ed`` (n_env,) [K] (nominal reference) and
+    ``T_e`` (N, n_env) [K]: the decimated engine temperature; ``info``: how it ran (n, chunk,
+    chunks, devices, compile and run seconds); ``sensitivity``: see ``run_sweep``'s
     ``grad_worst``.
     """
 

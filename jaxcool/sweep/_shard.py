@@ -89,43 +89,59 @@ def fetch(tree: Any) -> Any:
     return jax.tree_util.tree_map(get, tree)
 
 
+def reduce_sweep(traj: Any, stride: int) -> tuple[dict, dict, Any]:
+    """A sweep sample's results: metrics, status and T_e[::stride]."""
+    return metrics(traj), status(traj), traj.T_e[::stride]
+
+
+def reduce_peak(traj: Any, stride: int) -> tuple[Any, Any]:
+    """Only what the open-valve bound needs (``_bound``): the settled peak error and soundness."""
+    return metrics(traj)["eta_ess_K"], status(traj)["sound"]
+
+
+#: What a chunk returns per sample: ``"sweep"`` (``reduce_sweep``) or ``"peak"``.
+REDUCERS = {"sweep": reduce_sweep, "peak": reduce_peak}
+
+
 def run_chunk(plant: Plant, controller: Controller, config: SimConfig, stride: int,
               key_impl: str | None, matched: bool, treedef: Any, flags: tuple[bool, ...],
-              params: PlantParams, rows: list, shared: list, gains: Any, key_data: Any,
-              index: Any, noise_scale: Any, model: PlantParams) -> tuple[dict, dict, Any]:  # fmt: skip
+              kind: str, params: PlantParams, rows: list, shared: list, gains: Any,
+              key_data: Any, index: Any, noise_scale: Any, model: PlantParams) -> Any:  # fmt: skip
     """Simulate a chunk of sampled (params, scenario rows, noise scale) under a controller that
-    knows ``model`` (or, if ``matched``, each sample's own params); returns metrics, status,
-    T_e[:, ::stride]. The scenario comes split (``jaxcool._batch.split_scenarios``)."""
+    knows ``model`` (or, if ``matched``, each sample's own params); returns what
+    ``REDUCERS[kind]`` keeps of each run (``"sweep"``: metrics, status, T_e[:, ::stride]). The
+    scenario comes split (``jaxcool._batch.split_scenarios``)."""
     key = key_data if key_impl is None else jax.random.wrap_key_data(key_data, impl=key_impl)
     keys = jax.vmap(lambda i: noise_key(key, i))(index)
+    reduce = REDUCERS[kind]
     return simulate_batch(plant, controller, params, gains, treedef, flags, rows, shared, keys,
                           noise_scale, config, None if matched else model,
-                          reduce=lambda tr: (metrics(tr), status(tr), tr.T_e[::stride]))  # fmt: skip
+                          reduce=lambda tr: reduce(tr, stride))  # fmt: skip
 
 
 @functools.lru_cache(maxsize=16)
 def runner(plant: Plant, controller: Controller, config: SimConfig, stride: int,
             key_impl: str | None, matched: bool, treedef: Any, flags: tuple[bool, ...],
-            devices: tuple) -> tuple[Any, NamedSharding, NamedSharding]:  # fmt: skip
+            devices: tuple, kind: str = "sweep") -> tuple[Any, NamedSharding, NamedSharding]:  # fmt: skip
     mesh = Mesh(np.asarray(devices, dtype=object), ("samples",))
     row, rep = NamedSharding(mesh, P("samples")), NamedSharding(mesh, P())
     fn = functools.partial(run_chunk, plant, controller, config, stride, key_impl, matched,
-                           treedef, flags)  # fmt: skip
+                           treedef, flags, kind)  # fmt: skip
     shardings = (row, row, rep, rep, rep, row, row, rep)
     return jax.jit(fn, in_shardings=shardings, out_shardings=row), row, rep
 
 
 def prepare(plant: Plant, controller: Controller, config: SimConfig, stride: int, key: Any,
              devices: tuple, host: Samples, gains: Any, model: PlantParams | None,
-             flags: tuple[bool, ...]) -> tuple[Any, tuple]:  # fmt: skip
+             flags: tuple[bool, ...], kind: str = "sweep") -> tuple[Any, tuple]:  # fmt: skip
     """The compiled runner for a host ``Samples`` chunk and its arguments: samples sharded along
     their first axis; gains, key, the shared scenario leaves (``flags`` false: see
     ``uncertainty.varying_scenario_leaves``) and the controller's model replicated (without a
-    model, sample 0's params stand in, unused)."""
+    model, sample 0's params stand in, unused). ``kind``: what it returns (``REDUCERS``)."""
     raw, impl = key_parts(key)
     treedef = jax.tree_util.tree_structure(host.scenario)
     fn, row, rep = runner(plant, controller, config, stride, impl, model is None, treedef,
-                           flags, devices)  # fmt: skip
+                           flags, devices, kind)  # fmt: skip
     rows, shared = split_scenarios(host.scenario, flags)
     dtype = np.asarray(host.params.C_e).dtype
     g = jax.device_get(cast(gains, dtype))

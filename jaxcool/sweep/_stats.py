@@ -70,18 +70,57 @@ def envelope(result: SweepResult, percentiles: tuple = ENVELOPE_PERCENTILES) -> 
     return out | {"min": T.min(axis=0), "max": T.max(axis=0)}
 
 
+def indexed_stats(result: SweepResult, x: Any, ok: Any) -> dict[str, float]:
+    """``stats`` with ``worst_index`` as the sample index of ``result`` (-1 if none)."""
+    s = stats(x, ok)
+    if s["worst_index"] >= 0:
+        s["worst_index"] = int(result.index[s["worst_index"]])
+    return s
+
+
+#: Below this [K], excess = eta_ess - bound < 0 is rounding (the two peaks are ~1e-13 K apart
+#: when the controller under test is itself the open-valve command).
+EXCESS_ROUNDING_K = 1e-9
+
+
+def bound_summary(result: SweepResult) -> dict[str, Any]:
+    """``bound_K`` and ``excess_K`` stats over the sound samples whose open-valve run is sound
+    too (``excess_K`` adds its ``min``), and ``bound``: the capacity-limited samples (bound > 0,
+    over every sample whose open-valve run is sound, the closed loop's failures included), the
+    open-valve runs that failed, the sound samples with eta_ess below their bound, and the
+    twin's compile and run seconds."""
+    b = np.asarray(result.metrics["bound_K"], float)
+    e = np.asarray(result.metrics["excess_K"], float)
+    have = np.isfinite(b)
+    ok = ~result.failed & have
+    out = {"bound_K": indexed_stats(result, b, ok), "excess_K": indexed_stats(result, e, ok)}
+    out["excess_K"]["min"] = float(e[ok].min()) if ok.any() else math.nan
+    limited = have & (np.where(have, b, 0.0) > 0.0)
+    info = result.info
+    out["bound"] = {
+        "n_capacity_limited": int(limited.sum()),
+        "capacity_limited_indices": result.index[limited].tolist(),
+        "n_capacity_limited_sound": int((limited & ~result.failed).sum()),
+        "n_failed": int((~have).sum()), "failed_indices": result.index[~have].tolist(),
+        "n_excess_negative": int((ok & (e < -EXCESS_ROUNDING_K)).sum()),
+        "compile_s": float(info.get("bound_compile_s", math.nan)),
+        "run_s": float(info.get("bound_run_s", math.nan)),
+    }  # fmt: skip
+    return out
+
+
 def summarize(result: SweepResult) -> dict[str, Any]:
     """The sweep's summary: stats of ``SUMMARY_METRICS`` over the finite samples (``worst_index``
     is the sample index), failure count, Spearman correlation of each sampled quantity with
-    eta_ess (the drivers of the worst cases), and the gradient sensitivity if computed."""
+    eta_ess (the drivers of the worst cases), the open-valve bound and excess error if computed
+    (``bound_summary``), and the gradient sensitivity if computed."""
     ok = ~result.failed
     out: dict[str, Any] = {"n": int(result.index.size), "n_failed": int(result.failed.sum()),
                            "failed_indices": result.index[result.failed].tolist()}  # fmt: skip
     for name in SUMMARY_METRICS:
-        s = stats(result.metrics[name], ok)
-        if s["worst_index"] >= 0:
-            s["worst_index"] = int(result.index[s["worst_index"]])
-        out[name] = s
+        out[name] = indexed_stats(result, result.metrics[name], ok)
+    if "bound_K" in result.metrics:
+        out |= bound_summary(result)
     eta = np.where(ok, result.metrics["eta_ess_K"], np.nan)
     out["spearman_eta_ess"] = {k: spearman(v, eta) for k, v in result.values.items()}
     if result.sensitivity is not None:

@@ -1,0 +1,88 @@
+"""The open-valve lower bound of each sample's eta_ess (issue 13), and its excess error.
+
+Sample i's bound is max(0, max over the settled control samples of T_e,open - T_ed), where
+T_e,open is the same sample (same drawn parameters, scenario, noise key and level) run with
+both valves held fully open (``constant`` at X_p = X_f = 1): the most coolant and air flow the
+hardware gives, so no controller keeps the engine cooler, and eta_ess (the settled peak of
+|T_ed - T_e|) is at least the bound. ``excess_K`` = eta_ess - bound is the part of the error a
+controller could still remove. The bound is one-sided: it bounds the overheating a law cannot
+avoid, not over-cooling (``docs/sweeps.md``).
+
+The twin batch runs through the sweep's own runner (``_shard``) with its eta_ess accumulator,
+exact at the control rate as eta_ess is: its reference is moved down by ``reference_shift``
+kelvin, to or below 0 K, so that on every sample of a sound run (T_e > 0 K) |T_ed - C - T_e| =
+T_e - T_ed + C, whose settled peak minus C is the signed peak of T_e - T_ed. The shift does not
+reach the plant (the constant command reads no reference), and costs ~1e-13 K of rounding.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .._pytree import replace
+from .._scenario import Scenario
+from ..controllers import ConstantCommand, ConstantGains
+from ..plants import HydraulicPlant, Plant
+from ..uncertainty import Samples
+
+#: The twin's controller and gains: both valves fully open from t = 0.
+OPEN_VALVES = ConstantCommand()
+OPEN_GAINS = ConstantGains(X_p=1.0, X_f=1.0)
+
+
+def bound_skip_reason(plant: Plant) -> str | None:
+    """Why the open-valve bound does not apply to ``plant`` (None: it does). It needs a plant
+    on which opening a valve speeds its motor up: the physical ones (``hydraulic`` and
+    ``hydraulic+valves``, with either radiator). On ``paper`` the load pressure is held fixed
+    and X slows the motor (eq. 14, docs/model.md §5.1), so open valves are not its coolest run."""
+    if isinstance(plant, HydraulicPlant):
+        return None
+    return (f"no open-valve bound on the {plant.label} plant: its valve opening slows the "
+            "motor (eq. 14 with P_L held fixed), so open valves are not its most cooling")  # fmt: skip
+
+
+def reference_shift(scenario: Scenario) -> float:
+    """The shift C [K] of the twin's reference: a whole number of kelvin at or above every
+    value of T_ed (knots plus the sinusoid's amplitude), so T_ed - C <= 0 K < T_e."""
+    ref = scenario.T_ed
+    top = float(np.max(np.asarray(ref.values))) + abs(float(np.asarray(ref.amplitude)))
+    return float(math.ceil(top))
+
+
+def shifted_reference(host: Samples, shift: float) -> Samples:
+    """The twin's samples: ``host`` with T_ed moved down by ``shift`` [K], nothing else."""
+    ref = host.scenario.T_ed
+    top = np.max(np.asarray(ref.values)) + np.max(np.abs(np.asarray(ref.amplitude)))
+    if not top <= shift:  # T_ed is not a sampled quantity; a sampled one would need more
+        raise RuntimeError(f"T_ed reaches {top} K above the reference shift {shift} K")
+    ref = replace(ref, values=np.asarray(ref.values) - shift)
+    return replace(host, scenario=replace(host.scenario, T_ed=ref))
+
+
+def bound_from_peak(peak: Any, sound: Any, shift: float) -> np.ndarray:
+    """The bound [K] from the twin's settled peak of |T_ed - shift - T_e| (NaN where the twin
+    is not sound: its metrics are not to be trusted)."""
+    peak = np.asarray(peak, float)
+    return np.where(np.asarray(sound, bool), np.maximum(peak - shift, 0.0), np.nan)
+
+
+def bound_lines(summary: dict[str, Any]) -> list[str]:
+    """The printed lines of the bound: capacity-limited count, excess statistics, its time."""
+    b = summary.get("bound")
+    if b is None:
+        return []
+    e, n = summary["excess_K"], summary["n"]
+    lines = [f"  open-valve lower bound (both valves fully open, same samples): "
+             f"{b['n_capacity_limited']} of {n - b['n_failed']} capacity-limited (bound > 0)"
+             + (f", {b['n_failed']} open-valve runs failed" if b["n_failed"] else "")
+             + f"; {b['run_s']:.1f} s (compile {b['compile_s']:.1f} s)",
+             f"  {'excess_K':<20} mean {e['mean']:.4g}  p50 {e['p50']:.4g}  p95 {e['p95']:.4g}"
+             f"  p99 {e['p99']:.4g}  worst {e['worst']:.4g} (sample {e['worst_index']})"
+             f"  min {e['min']:.4g}"]  # fmt: skip
+    if b["n_excess_negative"]:
+        lines.append(f"  warning: eta_ess below its open-valve bound on {b['n_excess_negative']} "
+                     "sound sample(s): the open valves did not cool those most")  # fmt: skip
+    return lines
