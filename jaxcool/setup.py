@@ -201,7 +201,8 @@ def check_gain_sign(controller: Controller, key: str, value: float, name: str) -
 @dataclasses.dataclass(frozen=True)
 class GainsFile:
     """The gains a tuning run wrote (``best_gains.json``): ``gains`` (every tuned value:
-    gains, filter constants, rates), and the ``controller`` and ``plant`` they were tuned for
+    gains, filter constants, rates, design set-points such as backstepping's ``omega_po`` and
+    ``T_vro``), and the ``controller`` and ``plant`` they were tuned for
     when the file says so."""
 
     gains: dict[str, float]

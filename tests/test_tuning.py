@@ -133,8 +133,13 @@ def test_resume_equals_uninterrupted_run(tmp_path):
             assert r1["gains"][k] == pytest.approx(r0["gains"][k], rel=1e-12, abs=0)
     h0 = (tmp_path / "a" / "history.csv").read_text().splitlines()
     h1 = (tmp_path / "b" / "history.csv").read_text().splitlines()
-    strip = [lambda line: line.split(",")[:15] + line.split(",")[16:]]  # drop wall_s
-    assert [strip[0](x) for x in h0] == [strip[0](x) for x in h1]
+    col = h0[0].split(",").index("wall_s")
+
+    def strip(line):  # drop wall_s
+        cells = line.split(",")
+        return cells[:col] + cells[col + 1:]
+
+    assert [strip(x) for x in h0] == [strip(x) for x in h1]
     # the tuned gains are better than the initial ones on the tuning cost
     assert full["J"] < full["J_initial"]
     # a checkpoint from another config is refused with the differing field named

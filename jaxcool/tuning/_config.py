@@ -4,10 +4,14 @@ A config (see ``tuning/*.toml``)::
 
     [run]            plant, controller, params, seed, iterations, checkpoint_every, gradient
     [[scenario]]     name (or a .toml path), weight, optional duration / settle overrides
-    [cost]           rms, peak, peak_tau_K, power (lambda), P_ref_W, e_ref_K, saturation, guard
+    [cost]           rms, peak, peak_tau_K, power (lambda), power_metric, P_ref_W, e_ref_K
+                     (a number, or "initial": the start's value), valve,
+                     valve_rate_ref_per_s, excess, saturation, guard
     [noise]          enabled, keys (noise realisations averaged per step), sigma
     [gains]          tune (names), initial (overrides of the controller's defaults),
-                     starts (extra initial points: [[gains.starts]] tables of gain values)
+                     starts (extra initial points: [[gains.starts]] tables of gain values),
+                     bounds (name = [lo, hi]: a scaled-sigmoid parametrisation),
+                     engine_dT_max_K (the T_e - T_r limit behind omega_po's lower bound)
     [optimizer]      name (any optax optimiser), learning_rate, schedule, clip_norm,
                      options (keyword arguments of the optax optimiser)
     [sim]            substeps (0: the plant's default), save_every, control_dt, and any
@@ -33,6 +37,7 @@ from .._validate import ConfigError, Table, check_keys, where
 from ..controllers import CONTROLLERS
 from ..io.files import read_toml
 from ..plants import PLANTS
+from ._cost import POWER_METRICS
 
 GRADIENT_MODES = ("auto", "forward", "reverse")
 SCHEDULES = ("constant", "cosine", "exponential", "warmup_cosine")
@@ -58,7 +63,7 @@ class TuneConfig:
     iterations: int = 40
     checkpoint_every: int = 5
     gradient: str = "auto"
-    cost: dict[str, float] = dataclasses.field(default_factory=dict)
+    cost: dict[str, Any] = dataclasses.field(default_factory=dict)
     peak_tau_K: float = 0.05
     noise: bool = True
     noise_keys: int = 1
@@ -66,6 +71,8 @@ class TuneConfig:
     tune: tuple[str, ...] = ()
     initial: dict[str, float] = dataclasses.field(default_factory=dict)
     starts: tuple[dict[str, float], ...] = ()
+    bounds: dict[str, tuple[float, float]] = dataclasses.field(default_factory=dict)
+    engine_dT_max_K: float = 8.0
     optimizer: str = "adam"
     learning_rate: float = 0.1
     schedule: str = "constant"
@@ -83,7 +90,9 @@ class TuneConfig:
                     "checkpoint_every": self.checkpoint_every, "gradient": self.gradient},
             "cost": {**self.cost, "peak_tau_K": self.peak_tau_K},
             "noise": {"enabled": self.noise, "keys": self.noise_keys},
-            "gains": {"tune": list(self.tune), "initial": dict(self.initial)},
+            "gains": {"tune": list(self.tune), "initial": dict(self.initial),
+                      "bounds": {k: list(v) for k, v in self.bounds.items()},
+                      "engine_dT_max_K": self.engine_dT_max_K},
             "optimizer": {"name": self.optimizer, "learning_rate": self.learning_rate,
                           "schedule": self.schedule,
                           "clip_norm": 0.0 if self.clip_norm is None else self.clip_norm,
@@ -106,17 +115,23 @@ class TuneConfig:
         return out
 
 
-COST_DEFAULTS = {"rms": 1.0, "peak": 0.0, "power": 0.5, "saturation": 0.0, "guard": 0.0,
-                 "e_ref_K": 1.0, "P_ref_W": 200.0}  # fmt: skip
+#: The [cost] table's numbers and their defaults (docs/tuning.md, "The cost").
+COST_DEFAULTS = {"rms": 1.0, "peak": 0.0, "power": 0.5, "valve": 0.0, "excess": 0.0,
+                 "saturation": 0.0, "guard": 0.0, "e_ref_K": 1.0, "P_ref_W": 200.0,
+                 "valve_rate_ref_per_s": 1.0}  # fmt: skip
+#: The weights of the smooth terms: at least one must be > 0.
+SMOOTH_WEIGHTS = ("rms", "peak", "power", "valve", "excess")
+#: Reference scales that may be "initial": the start's own value (``_run.references``).
+INITIAL_REFS = ("e_ref_K", "P_ref_W")
 #: The [sim] table's defaults (written to config.toml in this order).
 SIM_DEFAULTS = {"save_every": 20, "control_dt": 5.0e-3, "substeps": 0}
 #: SimConfig fields that other tables set ([noise], cost.peak_tau_K).
 _SIM_ELSEWHERE = ("noise", "noise_sigma", "soft_peak_tau")
 _ALLOWED = {
     "run": ("plant", "controller", "params", "seed", "iterations", "checkpoint_every", "gradient"),
-    "cost": (*COST_DEFAULTS, "peak_tau_K"),
+    "cost": (*COST_DEFAULTS, "peak_tau_K", "power_metric"),
     "noise": ("enabled", "keys", "sigma"),
-    "gains": ("tune", "initial", "starts"),
+    "gains": ("tune", "initial", "starts", "bounds", "engine_dT_max_K"),
     "optimizer": ("name", "learning_rate", "schedule", "clip_norm", "options"),
     "pareto": ("lambdas",),
     "scenario": ("name", "weight", "duration", "settle"),
@@ -167,11 +182,20 @@ def parse_config(data: dict[str, Any], source: str = "") -> TuneConfig:
     kw["scenarios"] = tuple(specs)
 
     cost = top.table("cost", _ALLOWED["cost"])
-    kw["cost"] = {k: cost.number(k, d, lo=0.0, lo_open=k in ("e_ref_K", "P_ref_W"))
-                  for k, d in COST_DEFAULTS.items()}  # fmt: skip
-    if kw["cost"]["rms"] + kw["cost"]["peak"] + kw["cost"]["power"] <= 0:
-        raise ConfigError(f"{where(source, 'cost')}: rms, peak and power are all 0; nothing to "
-                          "minimise")  # fmt: skip
+    kw["cost"] = {}
+    for k, d in COST_DEFAULTS.items():
+        if k in INITIAL_REFS and cost.get(k, d) == "initial":
+            kw["cost"][k] = "initial"
+        elif k in INITIAL_REFS and isinstance(cost.get(k, d), str):
+            raise cost.fail(k, f" = {cost.get(k)!r}: must be a number > 0 or \"initial\" (the "
+                               "start's value on the tuning scenarios)")  # fmt: skip
+        else:
+            ref = k in (*INITIAL_REFS, "valve_rate_ref_per_s")
+            kw["cost"][k] = cost.number(k, d, lo=0.0, lo_open=ref)
+    kw["cost"]["power_metric"] = cost.choice("power_metric", POWER_METRICS, "p_sys")
+    if sum(kw["cost"][k] for k in SMOOTH_WEIGHTS) <= 0:
+        raise ConfigError(f"{where(source, 'cost')}: {', '.join(SMOOTH_WEIGHTS)} are all 0; "
+                          "nothing to minimise")  # fmt: skip
     kw["peak_tau_K"] = cost.number("peak_tau_K", 0.05, lo=0.0, lo_open=True)
 
     noise = top.table("noise", _ALLOWED["noise"])
@@ -179,12 +203,16 @@ def parse_config(data: dict[str, Any], source: str = "") -> TuneConfig:
     kw["noise_keys"] = noise.number("keys", 1, lo=1, hi=64, integer=True)
     kw["noise_sigma"] = noise.number("sigma", None, lo=0.0)
 
-    defaults = CONTROLLERS[kw["controller"]]().default_gains()
+    ctrl_cls = CONTROLLERS[kw["controller"]]
+    defaults = ctrl_cls().default_gains()
     names = [f.name for f in dataclasses.fields(defaults)]
+    setpoints = getattr(ctrl_cls, "setpoints", ())
     gains = top.table("gains", _ALLOWED["gains"])
-    # by default every gain whose default is > 0: the tuner works in log space, so a gain that
-    # is off at 0 (a filter, a rate limit) is tuned only when named, from a positive initial
-    tune = gains.get("tune", [n for n in names if float(getattr(defaults, n)) > 0])
+    # by default every loop gain whose default is > 0: the tuner works in log space, so a gain
+    # that is off at 0 (a filter, a rate limit) is tuned only when named, from a positive
+    # initial; the design set-points are tuned only when named
+    tune = gains.get("tune", [n for n in names
+                              if n not in setpoints and float(getattr(defaults, n)) > 0])
     if not isinstance(tune, list) or not tune or any(t not in names for t in tune):
         raise gains.fail("tune", f" = {tune!r}: must be a non-empty list of gain names of "
                                  f"'{kw['controller']}'; valid: {', '.join(names)}")  # fmt: skip
@@ -192,11 +220,28 @@ def parse_config(data: dict[str, Any], source: str = "") -> TuneConfig:
         raise gains.fail("tune", f" = {tune!r}: repeats a gain")
     kw["tune"] = tuple(tune)
 
+    btab = gains.table("bounds", names)
+    bounds = {}
+    for k, v in btab.data.items():
+        bad = btab.fail(k, f" = {v!r}: must be [lo, hi], two finite numbers with lo < hi")
+        if not (isinstance(v, list) and len(v) == 2):
+            raise bad
+        lo, hi = btab.numbers(k)
+        if not lo < hi:
+            raise bad
+        bounds[k] = (lo, hi)
+    kw["bounds"] = bounds
+    kw["engine_dT_max_K"] = gains.number("engine_dT_max_K", 8.0, lo=0.0, lo_open=True)
+    # tuned in (lo, hi) by a scaled sigmoid: the set-points (default bounds: ``_run.bounds``)
+    # and every gain given bounds; the others in log space
+    bounded = {*bounds, *(t for t in tune if t in setpoints)}
+
     def gain_table(tab: Table) -> dict[str, float]:
         check_keys(where(source, tab.path), tab.data, names)
-        pos = CONTROLLERS[kw["controller"]].positive_gains
-        # a tuned gain lives in log space, and the law needs some positive (Controller)
-        return {k: tab.number(k, lo=0.0, lo_open=k in tune or k in pos) for k in tab.data}
+        pos = ctrl_cls.positive_gains
+        # a gain tuned in log space must be > 0, and the law needs some positive (Controller)
+        return {k: tab.number(k, lo=0.0, lo_open=(k in tune and k not in bounded) or k in pos)
+                for k in tab.data}  # fmt: skip
 
     kw["initial"] = gain_table(gains.table("initial"))
     kw["starts"] = tuple(gain_table(t) for t in gains.tables("starts"))

@@ -18,7 +18,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from .._params import flatten_dict
+from .._params import cast, flatten_dict
 from .._simulate import hydraulic_power
 from .._validate import check_number
 from ..io.files import to_python, write_json, write_toml
@@ -30,10 +30,12 @@ from ._robust import RobustSpec, load_robust, robust_to_dict
 from ._run import (
     Setup,
     build,
+    evaluation_key,
     final_evaluation,
     initial_state,
     iterate,
     new_record,
+    resolve_setpoints,
     scenario_metrics,
     trajectories,
 )
@@ -159,13 +161,15 @@ def _phases(progress: bool, total: int) -> Any:
 
 
 def _default_theta(setup: Setup) -> np.ndarray | None:
-    """The controller's default values of the tuned gains, one row per run; None when one is
-    not > 0 (it has no log)."""
-    g = setup.problem.controller.default_gains()
-    vals = np.array([float(getattr(g, n)) for n in setup.problem.tune])
-    if not np.all(vals > 0):
+    """The coordinates of the controller's default gains, one row per run; None when one has
+    none (a gain not > 0 has no log, a set-point outside its bounds no logit)."""
+    g = resolve_setpoints(cast(setup.problem.controller.default_gains(), setup.theta0.dtype),
+                          setup.problem.controller, setup.data.params, setup.data.scenarios,
+                          setup.problem.tune)  # fmt: skip
+    th = np.asarray(setup.theta(g))
+    if not np.all(np.isfinite(th)):
         return None
-    return np.tile(np.log(vals), (len(setup.runs), 1)).astype(np.asarray(setup.theta0).dtype)
+    return np.tile(th, (len(setup.runs), 1)).astype(np.asarray(setup.theta0).dtype)
 
 
 def finish(setup: Setup, state: Any, record: dict[str, Any], out: Path, plots: bool = True,
@@ -174,7 +178,7 @@ def finish(setup: Setup, state: Any, record: dict[str, Any], out: Path, plots: b
     lower cost on a fixed evaluation key), write best_gains.json and plots. The summary also
     holds the controller's default gains on the same key (``default``), so a user sees what
     tuning gained over the defaults, not only over the start it began from."""
-    eval_key = jax.random.PRNGKey(setup.cfg.seed + 10_000)
+    eval_key = evaluation_key(setup.cfg)
     final = np.asarray(state.theta)
     best = np.asarray(record["best_theta"])
     bar = _phases(progress, 4 if plots else 3)
@@ -216,6 +220,7 @@ def finish(setup: Setup, state: Any, record: dict[str, Any], out: Path, plots: b
         "default": None if J_def is None else {
             "J": float(J_def[i_best]), "metrics": scenario_metrics(setup, aux_def, i_best),
             "gains": setup.gains_dict(th_def[i_best])},
+        "references": dict(setup.references or {}),
         "evaluation": f"noise key PRNGKey({cfg.seed + 10_000}), "
                       f"{cfg.noise_keys} realisation(s), noise {'on' if cfg.noise else 'off'}",
     }  # fmt: skip
@@ -228,7 +233,7 @@ def finish(setup: Setup, state: Any, record: dict[str, Any], out: Path, plots: b
 
         plot_cost_history(record["history"], out / "cost_history.png")
         # the tuned gains as reported (rounded through best_gains.json's floats)
-        tuned = np.log([runs[i_best]["gains"][n] for n in setup.problem.tune])
+        tuned = np.asarray(setup.theta({n: runs[i_best]["gains"][n] for n in setup.problem.tune}))
         curves = {"initial": _curves(setup, setup.theta0[i_best], eval_key),
                   "tuned": _curves(setup, tuned, eval_key)}  # fmt: skip
         plot_tuned_vs_initial(curves, [float(sc.settle) for sc in setup.data.scenarios],

@@ -1,8 +1,12 @@
-"""The tuning problem: log-gains theta -> simulate every scenario (and noise key) -> cost J.
+"""The tuning problem: theta -> simulate every scenario (and noise key) -> cost J.
 
-``theta`` holds log(gain) for the tuned gains only, so every gain stays positive and one step
-changes each gain by a similar relative amount whatever its unit (K_e ~ 6e3 W/K, K_Pp ~ 1e-11
-m^3/(s*Pa)). The other gains stay at their values in ``Data.base_gains``.
+``theta`` holds one coordinate per tuned gain. For a loop gain it is log(gain), so every gain
+stays positive and one step changes each gain by a similar relative amount whatever its unit
+(K_e ~ 6e3 W/K, K_Pp ~ 1e-11 m^3/(s*Pa)). For a bounded parameter (``Problem.bounded``: the
+design set-points, and any gain the config gives bounds) it is the logit of its place in its
+bounds (lo, hi) (``Data.bounds``): value = lo + (hi - lo) sigmoid(theta), so the value never
+leaves (lo, hi) and the gradient never vanishes at a clip. The other gains stay at their
+values in ``Data.base_gains``.
 
 Gradients come in two modes with the same result (tested):
 
@@ -41,6 +45,17 @@ class Data:
     scenarios: tuple  # Scenario pytrees
     scenario_weights: Any  # [n_scenarios], normalised to sum to 1
     base_gains: Any  # the controller's gain pytree (untuned gains are taken from here)
+    bounds: Any = None  # {name: (lo, hi)} of the bounded tuned parameters (``Problem.bounded``)
+
+
+def bounded_value(z: Any, lo: Any, hi: Any) -> Any:
+    """The scaled sigmoid lo + (hi - lo) / (1 + exp(-z)): R -> (lo, hi), smooth, monotone."""
+    return lo + (hi - lo) * jax.nn.sigmoid(z)
+
+
+def bounded_coordinate(v: Any, lo: Any, hi: Any) -> Any:
+    """The inverse of ``bounded_value``: log((v - lo) / (hi - v)); +-inf at the bounds."""
+    return jnp.log(v - lo) - jnp.log(hi - v)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,15 +68,31 @@ class Problem:
     tune: tuple[str, ...]  # names of the tuned gains, the order of theta
     noise_keys: int = 1
     robust: Any = None  # a ``RobustSpec``: J becomes a risk measure over a Monte Carlo batch
+    bounded: tuple[str, ...] = ()  # tuned names mapped by a scaled sigmoid (``Data.bounds``)
 
-    def gains(self, theta: Any, base_gains: Any) -> Any:
-        """The full gain pytree with the tuned gains set to exp(theta)."""
-        vals = {name: jnp.exp(theta[i]) for i, name in enumerate(self.tune)}
-        return dataclasses.replace(base_gains, **vals)
+    def values(self, theta: Any, bounds: Any = None) -> dict[str, Any]:
+        """The tuned values of coordinates ``theta``: exp(theta_i), or ``bounded_value`` for a
+        bounded name (its (lo, hi) from ``bounds``)."""
+        out = {}
+        for i, name in enumerate(self.tune):
+            if name in self.bounded:
+                out[name] = bounded_value(theta[i], *bounds[name])
+            else:
+                out[name] = jnp.exp(theta[i])
+        return out
 
-    def theta(self, gains: Any) -> Any:
-        """log of the tuned gains of ``gains``."""
-        return jnp.log(jnp.stack([jnp.asarray(getattr(gains, n)) for n in self.tune]))
+    def gains(self, theta: Any, base_gains: Any, bounds: Any = None) -> Any:
+        """The full gain pytree with the tuned gains set to ``values(theta, bounds)``."""
+        return dataclasses.replace(base_gains, **self.values(theta, bounds))
+
+    def theta(self, gains: Any, bounds: Any = None) -> Any:
+        """The coordinates of the tuned gains of ``gains`` (the inverse of ``values``)."""
+        out = []
+        for name in self.tune:
+            v = jnp.asarray(getattr(gains, name))
+            out.append(bounded_coordinate(v, *bounds[name]) if name in self.bounded
+                       else jnp.log(v))  # fmt: skip
+        return jnp.stack(out)
 
     def mode(self, gradient: str) -> str:
         if gradient == "auto":
@@ -75,7 +106,7 @@ def objective(problem: Problem, theta: Any, weights: CostWeights, key: Any, data
     noise realisations (the same keys for every scenario). ``aux``: ``"scenarios"``, a tuple
     with each scenario's metrics (mean over keys; ``data.scenarios``' order), and
     ``"finite"`` (all runs stayed finite)."""
-    gains = problem.gains(theta, data.base_gains)
+    gains = problem.gains(theta, data.base_gains, data.bounds)
     if problem.robust is not None:
         return robust_objective(problem, gains, weights, key, data)
     keys = jax.random.split(key, problem.noise_keys)

@@ -21,7 +21,8 @@ import numpy as np
 
 from .._params import cast
 from .._simulate import PAPER_NOISE_SIGMA, simulate
-from .._validate import where
+from .._motor import reachable_speed
+from .._validate import ConfigError, where
 from ..controllers import get_controller
 from ..plants import get_plant
 from ..setup import (
@@ -34,7 +35,7 @@ from ..setup import (
 )
 from ..uncertainty import check_spec
 from ._config import TuneConfig
-from ._cost import TERMS, CostWeights
+from ._cost import POWER_METRICS, TERMS, CostWeights
 from ._optimize import (
     OptimizerSpec,
     TuneState,
@@ -63,9 +64,21 @@ class Setup:
     optimizer: Any
     scenario_names: tuple[str, ...]
     notices: tuple[str, ...] = ()  # what the setup changed unasked (a moved settling time)
+    references: Any = None  # {"e_ref_K": .., "P_ref_W": ..}: the cost's scales as used
 
     def gains(self, theta: Any) -> Any:
-        return self.problem.gains(jnp.asarray(theta), self.data.base_gains)
+        return self.problem.gains(jnp.asarray(theta), self.data.base_gains, self.data.bounds)
+
+    def theta(self, gains: Any) -> Any:
+        """The coordinates of the tuned gains of ``gains`` (a gain pytree or a dict)."""
+        if isinstance(gains, dict):
+            gains = dataclasses.replace(self.data.base_gains, **gains)
+        return self.problem.theta(gains, self.data.bounds)
+
+    def values(self, theta: Any) -> dict[str, float]:
+        """The tuned values at coordinates ``theta`` (host floats)."""
+        v = self.problem.values(jnp.asarray(theta), self.data.bounds)
+        return {k: float(x) for k, x in v.items()}
 
     def gains_dict(self, theta: Any) -> dict[str, float]:
         g = self.gains(theta)
@@ -74,6 +87,65 @@ class Setup:
 
 def _dtype() -> Any:
     return jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+
+
+def _span(profile: Any) -> tuple[float, float]:
+    """(min, max) a scenario ``Profile`` can take: its knots -+ its sinusoid's amplitude."""
+    v, a = np.asarray(profile.values, float), abs(float(np.asarray(profile.amplitude)))
+    return float(v.min()) - a, float(v.max()) + a
+
+
+def bounds(cfg: TuneConfig, controller: Any, params: Any, scenarios: tuple) -> dict[str, Any]:
+    """(lo, hi) of every tuned parameter mapped by a scaled sigmoid: the config's
+    ``gains.bounds``, and for a tuned set-point without them its physical range
+    (docs/tuning.md, "Set-points"):
+
+    - ``omega_po`` [rad/s]: from peak Q_in / (M1 * engine_dT_max_K), the slowest pump that
+      carries the scenarios' peak heat with T_e - T_r <= engine_dT_max_K, to the pump's
+      hardware limit (``clip_pump_target``'s top: its rating or what its supply can drive);
+      bounds in the config must lie inside this range.
+    - ``T_vro`` [K]: from max T_ed - engine_dT_max_K to min T_ed - delta1 (the radiator
+      set-point below every engine set-point by the guard floor of T_e - T_r, and no further
+      below the highest than the engine's T_e - T_r limit).
+    """
+    setpoints = getattr(controller, "setpoints", ())
+    dT = cfg.engine_dT_max_K
+    out = {k: v for k, v in cfg.bounds.items() if k in cfg.tune}
+    q_peak = max(_span(sc.Q_in)[1] for sc in scenarios)
+    ted_lo = min(_span(sc.T_ed)[0] for sc in scenarios)
+    ted_hi = max(_span(sc.T_ed)[1] for sc in scenarios)
+    phys = {
+        "omega_po": (q_peak / (float(params.M1) * dT),
+                     float(reachable_speed(params.omega_p_max, params.pump))),
+        "T_vro": (ted_hi - dT, ted_lo - float(getattr(controller, "delta1", 0.0))),
+    }  # fmt: skip
+    why = {
+        "omega_po": f"peak Q_in {q_peak:g} W / (M1 {float(params.M1):.4g} W/(K*rad/s) * "
+                    f"gains.engine_dT_max_K {dT:g} K) to the pump's hardware limit",
+        "T_vro": f"max T_ed {ted_hi:g} K - gains.engine_dT_max_K {dT:g} K to min T_ed "
+                 f"{ted_lo:g} K - delta1",
+    }  # fmt: skip
+    for name in (t for t in cfg.tune if t in setpoints):
+        lo_p, hi_p = phys[name]
+        lo, hi = out.get(name, (lo_p, hi_p))
+        if not (lo_p - 1e-9 <= lo < hi <= hi_p + 1e-9):
+            given = f" = [{lo:g}, {hi:g}]" if name in out else f": the default [{lo:g}, {hi:g}]"
+            raise ConfigError(f"{where(cfg.source, f'gains.bounds.{name}')}{given} is not a range "
+                              f"inside the physical one [{lo_p:.4g}, {hi_p:.4g}] ({why[name]}); "
+                              "give bounds inside it, or relax gains.engine_dT_max_K")  # fmt: skip
+        out[name] = (lo, hi)
+    return out
+
+
+def resolve_setpoints(gains: Any, controller: Any, params: Any, scenarios: tuple,
+                      tune: tuple[str, ...]) -> Any:  # fmt: skip
+    """``gains`` with a tuned ``omega_po`` of 0 ("the plant's") set to the first scenario's
+    (``scenario_params``): the value a tuned set-point starts from."""
+    if "omega_po" in tune and "omega_po" in getattr(controller, "setpoints", ()) \
+            and float(gains.omega_po) == 0.0:  # fmt: skip
+        po = scenario_params(params, scenarios[0]).omega_po
+        return dataclasses.replace(gains, omega_po=jnp.asarray(po, jnp.asarray(gains.K_e).dtype))
+    return gains
 
 
 def build(cfg: TuneConfig, lambdas: tuple[float, ...] | None = None, params: Any = None,
@@ -100,20 +172,33 @@ def build(cfg: TuneConfig, lambdas: tuple[float, ...] | None = None, params: Any
     sw = np.array([s.weight for s in cfg.scenarios], float)
     sim = sim_config(cfg.sim, cfg.source, noise=cfg.noise, soft_peak_tau=cfg.peak_tau_K,
                      noise_sigma=PAPER_NOISE_SIGMA if cfg.noise_sigma is None else cfg.noise_sigma)  # fmt: skip
+    scenarios = tuple(scenarios)
+    bnds = bounds(cfg, controller, params, scenarios)
     problem = Problem(plant=plant, controller=controller, sim=sim, tune=cfg.tune,
-                      noise_keys=cfg.noise_keys, robust=robust)  # fmt: skip
+                      noise_keys=cfg.noise_keys, robust=robust, bounded=tuple(bnds))  # fmt: skip
     if robust is not None:
         for sc in scenarios:
             check_spec(robust.spec, scenario_params(params, sc), sc, sim.noise_sigma)
     base = dataclasses.replace(controller.default_gains(), **cfg.initial)
     base = cast(jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), base), dtype)
-    data = Data(params=params, scenarios=tuple(scenarios),
-                scenario_weights=jnp.asarray(sw / sw.sum(), dtype), base_gains=base)  # fmt: skip
+    data = Data(params=params, scenarios=scenarios,
+                scenario_weights=jnp.asarray(sw / sw.sum(), dtype), base_gains=base,
+                bounds={k: (jnp.asarray(lo, dtype), jnp.asarray(hi, dtype))
+                        for k, (lo, hi) in bnds.items()})  # fmt: skip
     starts = [dict(cfg.initial)] + [{**cfg.initial, **s} for s in cfg.starts]
     lams = tuple(lambdas) if lambdas else (cfg.cost["power"],)
     runs, thetas = [], []
     for i, st in enumerate(starts):
-        th = problem.theta(dataclasses.replace(base, **st))
+        g = resolve_setpoints(dataclasses.replace(base, **st), controller, params, scenarios,
+                              cfg.tune)  # fmt: skip
+        for name, (lo, hi) in bnds.items():
+            if not lo < float(getattr(g, name)) < hi:
+                tab = "gains.initial" if i == 0 else f"gains.starts[{i - 1}]"
+                raise ConfigError(f"{where(cfg.source, f'{tab}.{name}')} = "
+                                  f"{float(getattr(g, name)):g}: outside the bounds "
+                                  f"({lo:.6g}, {hi:.6g}) of gains.bounds.{name} (the start must "
+                                  "lie strictly inside: the sigmoid never reaches them)")  # fmt: skip
+        th = problem.theta(g, data.bounds)
         for lam in lams:
             runs.append({"start": i, "lambda": float(lam)})
             thetas.append(th)
@@ -131,17 +216,58 @@ def build(cfg: TuneConfig, lambdas: tuple[float, ...] | None = None, params: Any
     def full(v: float) -> Any:
         return jnp.full((R,), v, dtype)
 
-    weights = CostWeights(rms=full(c["rms"]), peak=full(c["peak"]),
-                          power=jnp.asarray([r["lambda"] for r in runs], dtype),
-                          saturation=full(c["saturation"]), guard=full(c["guard"]),
-                          e_ref=full(c["e_ref_K"]), P_ref=full(c["P_ref_W"]))  # fmt: skip
+    def weights_with(e_ref: float, P_ref: float) -> CostWeights:
+        return CostWeights(rms=full(c["rms"]), peak=full(c["peak"]),
+                           power=jnp.asarray([r["lambda"] for r in runs], dtype),
+                           saturation=full(c["saturation"]), guard=full(c["guard"]),
+                           e_ref=full(e_ref), P_ref=full(P_ref), valve=full(c["valve"]),
+                           excess=full(c["excess"]),
+                           rate_ref=full(c["valve_rate_ref_per_s"]),
+                           power_metric=c["power_metric"])  # fmt: skip
+
+    refs = {"e_ref_K": c["e_ref_K"], "P_ref_W": c["P_ref_W"]}
+    if "initial" in refs.values():
+        refs = initial_references(cfg, problem, data, theta0, weights_with(1.0, 1.0), refs)
+    weights = weights_with(refs["e_ref_K"], refs["P_ref_W"])
     opt, step = _optimizer_and_step(problem, OptimizerSpec.of(cfg), problem.mode(cfg.gradient))
     mode = problem.mode(cfg.gradient)
     return Setup(cfg=cfg, problem=problem, data=data, weights=weights, theta0=theta0,
                  runs=tuple(runs), mode=mode, seed_key=jax.random.PRNGKey(cfg.seed),
                  step=step, optimizer=opt,
                  scenario_names=tuple(s.name for s in cfg.scenarios),
-                 notices=tuple(notices))  # fmt: skip
+                 notices=tuple(notices), references=refs)  # fmt: skip
+
+
+def evaluation_key(cfg: TuneConfig) -> Any:
+    """The fixed noise key of every evaluation outside the steps: the references, the final
+    pick and the summary."""
+    return jax.random.PRNGKey(cfg.seed + 10_000)
+
+
+def initial_references(cfg: TuneConfig, problem: Problem, data: Data, theta0: Any,
+                       unit: CostWeights, refs: dict[str, Any]) -> dict[str, float]:  # fmt: skip
+    """``refs`` with each "initial" scale replaced by the first start's (``gains.initial``)
+    value on the tuning scenarios (their weighted mean, on ``evaluation_key``): e_ref_K its
+    settled RMS error, P_ref_W its power metric. Then J = w_rms + lambda at that start (with
+    the other weights 0), and lambda is the price of a fraction of the start's power in
+    fractions of its error."""
+    _, aux = evaluate(problem, jnp.asarray(theta0), unit, evaluation_key(cfg), data)
+    sw = np.asarray(data.scenario_weights)
+
+    def mean(key: str) -> float:
+        return float(sum(sw[i] * float(np.asarray(m[key])[0])
+                         for i, m in enumerate(aux["scenarios"])))  # fmt: skip
+
+    keys = {"e_ref_K": "rms_error_settled_K", "P_ref_W": POWER_METRICS[unit.power_metric]}
+    out = dict(refs)
+    for name, v in refs.items():
+        if v == "initial":
+            out[name] = mean(keys[name])
+            if not (np.isfinite(out[name]) and out[name] > 0):
+                raise ConfigError(f"{where(cfg.source, f'cost.{name}')} = \"initial\": the "
+                                  f"start's {keys[name]} is {out[name]!r}, not a usable scale "
+                                  "(> 0); give a number")  # fmt: skip
+    return out
 
 
 @functools.lru_cache(maxsize=16)
@@ -182,8 +308,7 @@ def history_rows(setup: Setup, info: dict[str, Any], iteration: int, lr: float,
         row["accepted"] = bool(info["ok"][r])
         row["lr"] = lr
         row["wall_s"] = wall_s
-        for j, name in enumerate(setup.problem.tune):
-            row[name] = float(np.exp(info["theta"][r, j]))
+        row.update(setup.values(info["theta"][r]))
         rows.append(row)
     return rows
 
