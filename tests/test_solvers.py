@@ -1,6 +1,7 @@
 """The stiff solvers (``jaxcool/_stiff.py``, ``docs/solvers.md``): order, L-stability, the
 energy split, accuracy against RK4-40 on short closed loops, the trust check, gradients."""
 
+import dataclasses
 import functools
 
 import jax
@@ -105,8 +106,30 @@ def test_implicit_euler_lands_on_the_right_side_of_a_kink():
     assert abs(y_li - y_be) > 3.0 * abs(y_be), (y_li, y_be)  # -0.98 (no make-up), not -0.198
 
 
-def _study(plant, ctrl, duration, scenario="paper-test2"):
-    return resolve(plant, ctrl, "bench", scenario, duration=duration)
+#: The make-up check valves the solver claims here were first measured with: G_cv = 2e-10 on
+#: both motors (``MotorParams``' default). The bench set's stiffer ones (pump 1e-9, fan
+#: 3.33e-10) make the open valve's mode 2 beta G_cv / V_t 1.16e4 and 1.25e4 1/s (2.3e3 and
+#: 7.5e3 with these), i.e. |lambda h| = 2.9 and 3.1 at RK4-20's 0.25 ms, past RK4's 2.78 (1.45
+#: and 1.56 at the default 0.125 ms; docs/model.md §3.5), and 5.8 and 6.2 at 0.5 ms.
+OLD_CHECK_VALVES = {"pump.G_cv": 2.0e-10, "fan.G_cv": 2.0e-10}
+
+#: Configurations (``resolve`` options): "default" is the bundled one (``hydraulic``: the
+#: bounded radiator, fan-law loads, 2.5 s temperature-sensor lags, pressure-transducer noise,
+#: the bench check valves); "paper" the paper's model (README: the eq. 2 radiator, constant
+#: loads, ideal sensors, noise-free pressures) with ``OLD_CHECK_VALVES``, the plant the solver
+#: targets were first measured on but for the flow regulators (issue 13), which no option
+#: removes.
+CONFIGS = {
+    "default": {},
+    "paper": dict(plant="hydraulic/eq2", load="constant",
+                  overrides={"sensor.tau_T": 0.0, "sensor.sigma_P": 0.0, **OLD_CHECK_VALVES}),
+}  # fmt: skip
+
+
+def _study(plant, ctrl, duration, scenario="paper-test2", config="default"):
+    opts = dict(CONFIGS[config])
+    plant = opts.pop("plant", plant)
+    return resolve(plant, ctrl, "bench", scenario, duration=duration, **opts)
 
 
 def _sim(st, noise, params=None, **cfg):
@@ -131,9 +154,9 @@ def _errors(st, ref, tr):
 
 
 @functools.cache
-def _pair(ctrl, scenario, solver, m):
+def _pair(ctrl, scenario, solver, m, config="default"):
     """Noise on and off (noise_scale 1 and 0, key 0) as one vmapped batch: one compile."""
-    st = _study("hydraulic", ctrl, 20.0, scenario)
+    st = _study("hydraulic", ctrl, 20.0, scenario, config)
     cfg = jc.SimConfig(noise=True, solver=solver, substeps=m)
 
     def one(scale):
@@ -143,9 +166,9 @@ def _pair(ctrl, scenario, solver, m):
     return st, jax.vmap(one)(jnp.asarray([1.0, 0.0]))
 
 
-def _errors_pair(ctrl, scenario, solver, m):
-    st, ref = _pair(ctrl, scenario, "rk4", 40)
-    _, tr = _pair(ctrl, scenario, solver, m)
+def _errors_pair(ctrl, scenario, solver, m, config="default"):
+    st, ref = _pair(ctrl, scenario, "rk4", 40, config)
+    _, tr = _pair(ctrl, scenario, solver, m, config)
     take = lambda t, i: jax.tree_util.tree_map(lambda x: x[i], t)  # noqa: E731
     return [(_errors(st, take(ref, i), take(tr, i)), int(tr.outcome[i]), int(tr.first_bad[i]))
             for i in (0, 1)]  # fmt: skip
@@ -156,30 +179,59 @@ CASES = [("backstepping", "paper-test2"), ("pid", "cold-start")]
 
 @pytest.mark.parametrize("ctrl, scenario", CASES)
 def test_rosenbrock_euler_misses_the_speed_target_with_noise(ctrl, scenario):
-    """rosenbrock-euler at 2 steps per sample against RK4-40 on the hydraulic plant:
-    max|dT_e| <= 0.01 K, |d eta_ess| <= 0.01 K, |dP_sys| <= 0.5 %; the speed target
-    (max rel d omega <= 1 %) is met without noise and missed with it (1.1-1.3 % measured,
-    ``experiments/results/solvers.md``), so it is asserted without noise only."""
+    """rosenbrock-euler at 2 steps per sample against RK4-40 on the default hydraulic plant,
+    20 s: max|dT_e| <= 0.01 K, |d eta_ess| <= 0.01 K, |dP_sys| <= 0.5 %; the speed target
+    (max rel d omega <= 1 %) is met without noise and missed with it (backstepping, 20 s:
+    1.10 % with noise, 0.57 % without; docs/solvers.md §5.4), so it is asserted without noise
+    only.
+
+    Both controllers' runs are flagged at sample 0 (docs/solvers.md §4): the PID's start
+    transient is off pointwise; and since issue 13 the trust check also compares the motoring
+    power max(P_L Q_L, 0), which has no stored part to split off (``Plant.stored_energy``), so
+    a stiff step that does not resolve the pressure transient of a command jump misses it per
+    sample by more than 5 % (backstepping: ratio 1.7 at sample 0 without noise, 170 with; the
+    run's p_motoring_W is within 0.51 %). Not a configuration effect: the paper's model flags
+    the same way (ratios 1.69 and 213)."""
     rows = _errors_pair(ctrl, scenario, "rosenbrock-euler", 2)
     for noise, ((dT, deta, dP, dw), outcome, first) in zip((True, False), rows, strict=True):
         assert dT <= 0.01 and deta <= 0.01 and dP <= 5e-3, (noise, dT, deta, dP, dw)
         assert dw <= (0.02 if noise else 0.01), (noise, dw)
-        # The PID's start transient is off pointwise (docs/solvers.md §4): flagged at once.
-        assert outcome == (Outcome.SOUND if ctrl == "backstepping" else Outcome.UNTRUSTED_STEP)
-        assert first == (-1 if ctrl == "backstepping" else 0)
+        assert outcome == Outcome.UNTRUSTED_STEP and first == 0, (noise, outcome, first)
 
 
-@pytest.mark.parametrize("ctrl, scenario", CASES)
-def test_implicit_euler_meets_every_target_at_one_step(ctrl, scenario):
-    """``implicit-euler`` at one step per sample against RK4-40 on the hydraulic plant, noise
-    on and off: every accuracy target, the speed's included (0.25-0.56 % measured over 60 s,
-    ``experiments/results/solvers.md``); trusted with backstepping."""
-    rows = _errors_pair(ctrl, scenario, "implicit-euler", 1)
+@pytest.mark.parametrize("ctrl, scenario, config", [
+    pytest.param("backstepping", "paper-test2", "paper", id="backstepping-paper-test2"),
+    pytest.param("pid", "cold-start", "default", id="pid-cold-start"),
+])  # fmt: skip
+def test_implicit_euler_meets_every_target_at_one_step(ctrl, scenario, config):
+    """``implicit-euler`` at one step per sample against RK4-40, 20 s, noise on and off:
+    every accuracy target, the speed's included. Measured on the configuration each claim was
+    made for (``CONFIGS``): backstepping on the paper's model (speed 0.55 % with noise, 0.47 %
+    without), the PID on the default plant. On the default plant the backstepping run misses
+    the speed target without noise (1.29 %: the fan runs at its flow regulator's limit, new in
+    issue 13; 0.24 % with the regulator removed): two steps per sample meet it there
+    (``test_implicit_euler_at_two_steps_meets_every_target_on_the_default_plant``).
+
+    The backstepping run is trusted without noise (ratio 0.50) and flagged with it (14.5 at
+    0.7 s): the trust check's motoring-power comparison (see the rosenbrock-euler test),
+    not the speeds or temperatures (without that flow: ratio 0.17)."""
+    rows = _errors_pair(ctrl, scenario, "implicit-euler", 1, config)
     for noise, ((dT, deta, dP, dw), outcome, _) in zip((True, False), rows, strict=True):
         assert dT <= 0.01 and deta <= 0.01 and dP <= 5e-3 and dw <= 0.01, (noise, dT, deta,
                                                                             dP, dw)  # fmt: skip
         if ctrl == "backstepping":
-            assert outcome == Outcome.SOUND
+            assert outcome == (Outcome.UNTRUSTED_STEP if noise else Outcome.SOUND), noise
+
+
+def test_implicit_euler_at_two_steps_meets_every_target_on_the_default_plant():
+    """``implicit-euler`` at two steps per sample (``Plant.stiff_dt``, its default) with the
+    backstepping on paper-test2, default plant, 20 s, noise on and off: every accuracy target
+    (speed 0.46 % with noise, 0.63 % without), where one step misses the speed without noise
+    (1.29 %, test above)."""
+    rows = _errors_pair("backstepping", "paper-test2", "implicit-euler", 2)
+    for noise, ((dT, deta, dP, dw), _, _) in zip((True, False), rows, strict=True):
+        assert dT <= 0.01 and deta <= 0.01 and dP <= 5e-3 and dw <= 0.01, (noise, dT, deta,
+                                                                            dP, dw)  # fmt: skip
 
 
 def test_defaults_come_from_the_plant():
@@ -207,26 +259,70 @@ def test_stiff_solvers_are_flagged_where_not_validated():
 
 @functools.cache
 def _tuning_gradient(solver, m):
-    """d J / d (log gain scale) of a tuning-like cost (settled RMS error + soft peak + power),
-    forward mode, noise on, 5 s of paper-test2 (settled after 2.5 s)."""
+    """d J / d (log loop-gain scale) of a tuning-like cost (settled RMS error + soft peak +
+    power), forward mode, noise on, 5 s of paper-test2 (settled after 2.5 s), trust check on,
+    for the default plant and the default with ``OLD_CHECK_VALVES`` as one vmapped batch (one
+    compile). Returns ``{config: (gradient, outcome, first_bad)}``."""
     st = _study("hydraulic", "backstepping", 5.0)
-    cfg = jc.SimConfig(noise=True, solver=solver, substeps=m, trust_check=False)
+    batch = jc.stack([st.params, jc.with_overrides(st.params, OLD_CHECK_VALVES)])
+    cfg = jc.SimConfig(noise=True, solver=solver, substeps=m)
 
-    def cost(s):
-        gains = jax.tree_util.tree_map(lambda g: g * jnp.exp(s), st.gains)
-        tr = jc.simulate(st.plant, st.controller, st.params, gains, st.scenario,
-                         jax.random.PRNGKey(0), cfg)  # fmt: skip
-        m_ = jc.metrics(tr)
-        return m_["rms_error_settled_K"] + m_["soft_peak_K"] + 0.5 * m_["p_sys_W"] / 200.0
+    # The loop gains, not the design set-points (``Controller.setpoints``: the tuner bounds those
+    # and tunes them only when named).
+    loop = [f.name for f in dataclasses.fields(st.gains)
+            if f.name not in getattr(st.controller, "setpoints", ())]  # fmt: skip
 
-    return float(jax.jvp(cost, (0.0,), (1.0,))[1])
+    def one(params):
+        def cost(s):
+            gains = dataclasses.replace(st.gains, **{n: getattr(st.gains, n) * jnp.exp(s)
+                                                     for n in loop})  # fmt: skip
+            tr = jc.simulate(st.plant, st.controller, params, gains, st.scenario,
+                             jax.random.PRNGKey(0), cfg)  # fmt: skip
+            m_ = jc.metrics(tr)
+            J = m_["rms_error_settled_K"] + m_["soft_peak_K"] + 0.5 * m_["p_sys_W"] / 200.0
+            return J, (tr.outcome, tr.first_bad)
+
+        _, dJ, (outcome, first) = jax.jvp(cost, (0.0,), (1.0,), has_aux=True)
+        return dJ, outcome, first
+
+    g, outcome, first = jax.vmap(one)(batch)
+    return {c: (float(g[i]), int(outcome[i]), int(first[i]))
+            for i, c in enumerate(("default", "old-valves"))}  # fmt: skip
 
 
-@pytest.mark.parametrize("solver, m", [("rk4", 20), ("implicit-euler", 1)])
-def test_tuning_gradient_within_1pc_of_the_reference(solver, m):
-    """RK4 at 20 sub-steps and the fast solver: tuning gradient within 1 % of RK4-40's."""
-    g_ref, g = _tuning_gradient("rk4", 40), _tuning_gradient(solver, m)
+@pytest.mark.parametrize("solver, m, config", [
+    pytest.param("rk4", 20, "old-valves", id="rk4-20"),
+    pytest.param("implicit-euler", 2, "default", id="implicit-euler-2"),
+])  # fmt: skip
+def test_tuning_gradient_within_1pc_of_the_reference(solver, m, config):
+    """RK4 at 20 sub-steps and the fast solver: tuning gradient within 1 % of RK4-40's (RK4-40
+    on the default plant: within 0.05 % of RK4-80's, docs/solvers.md §5.3), RK4's runs trusted.
+
+    RK4-20 is measured with ``OLD_CHECK_VALVES`` (0.07 %), inside its stability limit: with the
+    bench's stiffer check valves its run is past it wherever noise opens the fan's make-up valve
+    and is flagged (the test below; its gradient is 0.09 % off there all the same, not a claim).
+    ``implicit-euler`` takes two steps per sample (``Plant.stiff_dt``; 0.5 % on the default
+    plant): at one step its gradient is 3-6 % off wherever the fan's flow regulator (issue 13)
+    caps the noisy fan command (3.1 % on the default, 4.4 % on the paper's model; 0.01-0.4 %
+    with the regulator removed)."""
+    g_ref, out_ref, _ = _tuning_gradient("rk4", 40)[config]
+    g, out, first = _tuning_gradient(solver, m)[config]
+    assert out_ref == Outcome.SOUND
+    if solver == "rk4":
+        assert out == Outcome.SOUND, first
     assert abs(g - g_ref) <= 1e-2 * abs(g_ref), (g, g_ref)
+
+
+def test_rk4_20_is_flagged_where_a_make_up_valve_opens():
+    """RK4 at 0.25 ms (20 sub-steps) on the default plant, 5 s of paper-test2 with noise: the
+    noise opens the fan's make-up check valve (P_Lf < 0 in 2 % of RK4-40's samples), whose
+    mode is past RK4-20's stability limit with the bench's check valve (|lambda h| = 3.1, see
+    ``OLD_CHECK_VALVES``): flagged; with the old valves (1.9) trusted. The same runs as the
+    gradient test's."""
+    runs = _tuning_gradient("rk4", 20)
+    _, out, first = runs["default"]
+    assert out == Outcome.UNTRUSTED_STEP and first > 0, (out, first)
+    assert runs["old-valves"][1] == Outcome.SOUND
 
 
 def test_float32_within_0p05_K_of_float64():
@@ -239,12 +335,23 @@ def test_float32_within_0p05_K_of_float64():
 
 
 def test_rk4_past_its_stability_limit_is_flagged():
-    """RK4 at 0.5 ms (10 sub-steps) on paper-test2 chatters on the fan's load pressure from
-    ~167 s on (P_sys 296 W instead of 174 W over 600 s): flagged, not silently wrong."""
+    """RK4 at 0.5 ms (10 sub-steps) on paper-test2, noise off, 200 s: flagged, not silently
+    wrong. With ``OLD_CHECK_VALVES`` (the claim's first configuration) it chatters on the fan's
+    load pressure from 11.4 s on, bounded (P_Lf 0.02-0.7 MPa), and only the trust check sees it
+    (ratio 150). With the bench's stiffer check valves the open valve's mode is further past
+    the limit (|lambda h| 6.2 for the fan's 3.33e-10 instead of 3.7): flagged at the same
+    sample (ratio 868, P_sys -3.1 kW, the fan at 260 rad/s), and at 4e-10 (|lambda h| 7.5) the
+    chatter grew until the fan's state left the physical bounds at 14.8 s (``OUT_OF_BOUNDS``,
+    which supersedes the flag): either outcome is the flag this test asks for."""
     st = _study("hydraulic", "backstepping", 200.0)
-    tr = _sim(st, False, substeps=10)
-    assert int(tr.outcome) == Outcome.UNTRUSTED_STEP, float(tr.trust)
-    assert int(tr.first_bad) > 0
+    batch = jc.stack([st.params, jc.with_overrides(st.params, OLD_CHECK_VALVES)])
+    cfg = jc.SimConfig(noise=False, substeps=10)
+    tr = jax.vmap(lambda p: jc.simulate(st.plant, st.controller, p, st.gains, st.scenario,
+                                        jax.random.PRNGKey(0), cfg))(batch)  # fmt: skip
+    outcome, first = np.asarray(tr.outcome), np.asarray(tr.first_bad)
+    assert outcome[0] in (Outcome.UNTRUSTED_STEP, Outcome.OUT_OF_BOUNDS), (outcome, first)
+    assert outcome[1] == Outcome.UNTRUSTED_STEP, (outcome, first)
+    assert first[0] > 0 and first[1] > 0, first
 
 
 def test_blow_up_is_flagged():
