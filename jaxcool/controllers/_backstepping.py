@@ -179,12 +179,10 @@ class Backstepping(Controller):
         # conditional integration (anti-windup): hold while a thermal-layer target is clipped
         clipped = lim["limit_fan_off"] | lim["limit_omega_pd"] | lim["limit_omega_fd"]
         xi_e = jnp.where(clipped, state.xi_e, state.xi_e + dt * (ref.T_ed - meas.T_e))
-        # The unclipped targets of the commutation (18) (``th``'s are clipped): their excess
-        # beyond the clip, relative to the motor's rated speed, squared (smooth in the gains).
-        raw_pd = params.omega_po + jnp.maximum(-th.u_e, 0.0) / M1D
-        raw_fd = jnp.maximum(th.F, 0.0) / M2Di
-        excess = (((raw_pd - th.omega_pd) / params.omega_p_max) ** 2
-                  + ((raw_fd - th.omega_fd) / params.omega_f_max) ** 2)  # fmt: skip
+        # The speed targets' excess beyond their clips, relative to the motor's rated speed,
+        # squared (smooth in the gains).
+        excess = (((th.omega_pd_raw - th.omega_pd) / params.omega_p_max) ** 2
+                  + ((th.omega_fd_raw - th.omega_fd) / params.omega_f_max) ** 2)  # fmt: skip
         signals = {
             "case": th.case.astype(dtype), "omega_pd": omega_pd, "omega_fd": omega_fd,
             "T_vr": th.T_vr, "u_e": th.u_e, "F": th.F, "P_Ldp": pump.P_Ld, "P_Ldf": fan.P_Ld,

@@ -233,6 +233,8 @@ class PaperLawOutput:
     F: Any
     omega_pd: Any
     omega_fd: Any
+    omega_pd_raw: Any  # the targets of (18) before their clips [rad/s]
+    omega_fd_raw: Any
     T_vr: Any
     X_p: Any
     X_f: Any
@@ -297,7 +299,8 @@ def backstepping_paper_law(
     u_e = gains.K_e * eta_e
     hot = u_e > 0
     heat_pump = jnp.maximum(-u_e, 0.0)  # = M1 Delta omega_bar_pd [W]
-    omega_pd, clip_pd = clip_pump_target(params.omega_po + heat_pump / (params.M1 * sig.D), params)
+    omega_pd_raw = params.omega_po + heat_pump / (params.M1 * sig.D)
+    omega_pd, clip_pd = clip_pump_target(omega_pd_raw, params)
     T_vr = settings.T_vro + jnp.maximum(u_e, 0.0) / M
     eta_r = meas.T_r - T_vr
 
@@ -305,7 +308,8 @@ def backstepping_paper_law(
     # one (18) realizes through omega_fd; B1..B4 equal B5..B8, so the case is well defined.
     u_r_fan = jnp.where(hot, B["B5"] * eta_e + B["B6"] * eta_r, B["B7"] * eta_e + B["B8"] * eta_r)
     F = heat_pump - u_r_fan
-    omega_fd, clip_fd = clip_fan_target(jnp.maximum(F, 0.0) / (params.M2 * sig.D_inf), params)
+    omega_fd_raw = jnp.maximum(F, 0.0) / (params.M2 * sig.D_inf)
+    omega_fd, clip_fd = clip_fan_target(omega_fd_raw, params)
     # The errors are taken against the clipped targets: those are what the motors can follow.
     eta_p = omega_pd - meas.omega_p
     eta_f = omega_fd - meas.omega_f
@@ -348,7 +352,8 @@ def backstepping_paper_law(
     a = jnp.asarray
     return PaperLawOutput(
         u_e=a(u_e), u_r=a(u_r), u_p=a(u_p), u_f=a(u_f), F=a(F), omega_pd=a(omega_pd),
-        omega_fd=a(omega_fd), T_vr=a(T_vr), X_p=a(X_p), X_f=a(X_f), X_p_raw=a(X_p_raw),
+        omega_fd=a(omega_fd), omega_pd_raw=a(omega_pd_raw), omega_fd_raw=a(omega_fd_raw),
+        T_vr=a(T_vr), X_p=a(X_p), X_f=a(X_f), X_p_raw=a(X_p_raw),
         X_f_raw=a(X_f_raw), M_p=a(M_p), M_f=a(M_f), case=a(case), eta_e=a(eta_e),
         eta_r=a(eta_r), eta_p=a(eta_p), eta_f=a(eta_f),
         guards={k: a(v) for k, v in guards.items()}, limits={k: a(v) for k, v in limits.items()},

@@ -1,4 +1,4 @@
-"""The open-valve lower bound of each sample's eta_ess (issue 13), and its excess error.
+"""The open-valve lower bound of each sample's eta_ess (docs/sweeps.md), and its excess error.
 
 Sample i's bound is max(0, max over the settled control samples of T_e,open - T_ed), where
 T_e,open is the same sample (same drawn parameters, scenario, noise key and level) run with
