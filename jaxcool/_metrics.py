@@ -7,6 +7,7 @@ of the trajectory (``metrics``); the max-type ones are differentiable almost eve
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 from typing import Any
 
@@ -44,6 +45,7 @@ class Accumulator:
     sum_abs_s: Any
     sum_sq_s: Any
     peak_s: Any
+    over_s: Any  # max(0, T_e - T_ed) after settling: the peak of the overheating side [K]
     hyd_energy_s: Any  # hydraulic energy after settling [J]
     sat: Any  # samples where any actuator limit acted
     guard: Any  # samples where any controller guard acted
@@ -78,8 +80,8 @@ TARGET_EXCESS = "target_excess"
 
 def init_accumulator(dtype: Any) -> Accumulator:
     z = jnp.zeros((), dtype)
-    return Accumulator(z, z, z, z, z, z, z, z, z, z, z, z, z + _LSE_FLOOR, z, z, z, z, z, z, z,
-                       z, z)  # fmt: skip
+    zeros = {f.name: z for f in dataclasses.fields(Accumulator)}
+    return Accumulator(**{**zeros, "lse_s": z + _LSE_FLOOR})
 
 
 def accumulate(acc: Accumulator, err: Any, settled: Any, d_energy: Any, sat: Any, guard: Any,
@@ -101,7 +103,8 @@ def accumulate(acc: Accumulator, err: Any, settled: Any, d_energy: Any, sat: Any
         n=acc.n + 1.0, sum_abs=acc.sum_abs + a, sum_sq=acc.sum_sq + err * err,
         peak=jnp.maximum(acc.peak, a),
         n_s=acc.n_s + s, sum_abs_s=acc.sum_abs_s + s * a, sum_sq_s=acc.sum_sq_s + s * err * err,
-        peak_s=jnp.maximum(acc.peak_s, s * a), hyd_energy_s=acc.hyd_energy_s + s * d_energy,
+        peak_s=jnp.maximum(acc.peak_s, s * a), over_s=jnp.maximum(acc.over_s, -s * err),
+        hyd_energy_s=acc.hyd_energy_s + s * d_energy,
         sat=acc.sat + sat.astype(err.dtype), guard=acc.guard + (guard > 0).astype(err.dtype),
         limit=acc.limit + limit, lse_s=lse_s,
         X_p_prev=X_p, X_f_prev=X_f, dX2_p=acc.dX2_p + dX_p * dX_p,
@@ -138,6 +141,8 @@ def metrics(traj: Any) -> dict[str, Any]:
     second (``_settled`` after the settling time); ``valve_activity_per_s2``: the mean squared
     opening rate (dX_p / dt)^2 + (dX_f / dt)^2 over the samples [1/s^2], a smooth measure of
     the same activity for a cost (the travel's |dX| has no gradient at dX = 0).
+    ``overheat_settled_K``: max(0, max of T_e - T_ed after settling), the overheating side of
+    ``eta_ess_K`` (the open-valve bound of a sweep, ``jaxcool.sweep``).
     ``target_excess``: the mean over samples of the controller's ``TARGET_EXCESS`` signal, the
     squared excess of its unclipped speed targets beyond their limits (smooth, unlike
     ``saturation_fraction``, which counts samples).
@@ -151,6 +156,7 @@ def metrics(traj: Any) -> dict[str, Any]:
         "mean_abs_error_K": acc.sum_abs / acc.n,
         "rms_error_K": jnp.sqrt(acc.sum_sq / acc.n),
         "peak_error_K": acc.peak,
+        "overheat_settled_K": acc.over_s,
         "mean_abs_error_settled_K": acc.sum_abs_s / n_s,
         "rms_error_settled_K": jnp.sqrt(acc.sum_sq_s / n_s),
         "p_sys_W": energy / T,

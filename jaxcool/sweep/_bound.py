@@ -8,25 +8,18 @@ hardware gives, so no controller keeps the engine cooler, and eta_ess (the settl
 controller could still remove. The bound is one-sided: it bounds the overheating a law cannot
 avoid, not over-cooling (``docs/sweeps.md``).
 
-The twin batch runs through the sweep's own runner (``_shard``) with its eta_ess accumulator,
-exact at the control rate as eta_ess is: its reference is moved down by ``reference_shift``
-kelvin, to or below 0 K, so that on every sample of a sound run (T_e > 0 K) |T_ed - C - T_e| =
-T_e - T_ed + C, whose settled peak minus C is the signed peak of T_e - T_ed. The shift does not
-reach the plant (the constant command reads no reference), and costs ~1e-13 K of rounding.
+The twin batch runs through the sweep's own runner (``_shard``) and returns the
+``overheat_settled_K`` metric, accumulated at the control rate as eta_ess is.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
-from .._pytree import replace
-from .._scenario import Scenario
 from ..controllers import ConstantCommand, ConstantGains
 from ..plants import HydraulicPlant, Plant
-from ..uncertainty import Samples
 
 #: The twin's controller and gains: both valves fully open from t = 0.
 OPEN_VALVES = ConstantCommand()
@@ -44,29 +37,9 @@ def bound_skip_reason(plant: Plant) -> str | None:
             "motor (eq. 14 with P_L held fixed), so open valves are not its most cooling")  # fmt: skip
 
 
-def reference_shift(scenario: Scenario) -> float:
-    """The shift C [K] of the twin's reference: a whole number of kelvin at or above every
-    value of T_ed (knots plus the sinusoid's amplitude), so T_ed - C <= 0 K < T_e."""
-    ref = scenario.T_ed
-    top = float(np.max(np.asarray(ref.values))) + abs(float(np.asarray(ref.amplitude)))
-    return float(math.ceil(top))
-
-
-def shifted_reference(host: Samples, shift: float) -> Samples:
-    """The twin's samples: ``host`` with T_ed moved down by ``shift`` [K], nothing else."""
-    ref = host.scenario.T_ed
-    top = np.max(np.asarray(ref.values)) + np.max(np.abs(np.asarray(ref.amplitude)))
-    if not top <= shift:  # T_ed is not a sampled quantity; a sampled one would need more
-        raise RuntimeError(f"T_ed reaches {top} K above the reference shift {shift} K")
-    ref = replace(ref, values=np.asarray(ref.values) - shift)
-    return replace(host, scenario=replace(host.scenario, T_ed=ref))
-
-
-def bound_from_peak(peak: Any, sound: Any, shift: float) -> np.ndarray:
-    """The bound [K] from the twin's settled peak of |T_ed - shift - T_e| (NaN where the twin
-    is not sound: its metrics are not to be trusted)."""
-    peak = np.asarray(peak, float)
-    return np.where(np.asarray(sound, bool), np.maximum(peak - shift, 0.0), np.nan)
+def bound_from_peak(peak: Any, sound: Any) -> np.ndarray:
+    """The bound [K] from the twin's ``overheat_settled_K`` (NaN where the twin is not sound)."""
+    return np.where(np.asarray(sound, bool), np.asarray(peak, float), np.nan)
 
 
 def bound_lines(summary: dict[str, Any]) -> list[str]:

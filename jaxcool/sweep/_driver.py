@@ -29,8 +29,6 @@ from ._bound import (
     OPEN_VALVES,
     bound_from_peak,
     bound_skip_reason,
-    reference_shift,
-    shifted_reference,
 )
 from ._result import SweepResult, failed_mask
 from ._shard import (
@@ -131,7 +129,6 @@ def run_sweep(
     n_saved = int(round(scenario.duration / config.control_dt)) // config.save_every
     stride = max(1, math.ceil(n_saved / envelope_points))
 
-    shift = reference_shift(scenario) if bound else 0.0
     parts: list[tuple] = []
     twin: list[tuple] = []
     compile_s, b_compile_s, b_run_s, t_run = 0.0, 0.0, 0.0, time.perf_counter()
@@ -157,7 +154,7 @@ def run_sweep(
             if bound:  # the same samples with both valves open, on the same runner
                 t0 = time.perf_counter()
                 fn, args = prepare(plant, OPEN_VALVES, config, stride, key, devices,
-                                   shifted_reference(host, shift), OPEN_GAINS, model, flags,
+                                   host, OPEN_GAINS, model, flags,
                                    kind="peak")  # fmt: skip
                 if c0 == 0:
                     fn.lower(*args).compile()
@@ -192,7 +189,7 @@ def run_sweep(
     )  # fmt: skip
     if bound:
         b = bound_from_peak(np.concatenate([p for p, _ in twin]),
-                            np.concatenate([s for _, s in twin]), shift)  # fmt: skip
+                            np.concatenate([s for _, s in twin]))  # fmt: skip
         result.metrics = {**m, "bound_K": b, "excess_K": m["eta_ess_K"] - b}
         result.info |= {"bound_compile_s": b_compile_s, "bound_run_s": b_run_s}
     if grad_worst > 0:

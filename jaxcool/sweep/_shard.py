@@ -95,8 +95,9 @@ def reduce_sweep(traj: Any, stride: int) -> tuple[dict, dict, Any]:
 
 
 def reduce_peak(traj: Any, stride: int) -> tuple[Any, Any]:
-    """Only what the open-valve bound needs (``_bound``): the settled peak error and soundness."""
-    return metrics(traj)["eta_ess_K"], status(traj)["sound"]
+    """Only what the open-valve bound needs (``_bound``): the settled overheating peak and
+    soundness."""
+    return metrics(traj)["overheat_settled_K"], status(traj)["sound"]
 
 
 #: What a chunk returns per sample: ``"sweep"`` (``reduce_sweep``) or ``"peak"``.
