@@ -12,6 +12,9 @@ the finest reference (the last of ``--refs``). Speed errors are reported three w
 - ``dw_mean``: the same on the 0.1 s moving mean (20 samples) of each speed;
 - ``dw_rms``: RMS over the run of d omega / rated speed.
 
+The power figures: ``dP`` (P_sys, Remark 3), ``dPmot`` (p_motoring_W) and ``dPsup``
+(p_supply_W), each relative to the reference.
+
 Candidates run with the trust check on every sample (``save_every=1``: each sample is its own
 block), a stricter check than the default one sample in 20; ``out``/``trust``/``first_bad``
 are its outcome, largest ratio and first flagged sample.
@@ -96,6 +99,8 @@ def compare(study, ref, tr, i: int) -> dict:
         dT=float(np.max(np.abs(np.asarray(tr.T_e[i] - ref.T_e[i])))),
         deta=abs(float(mc["eta_ess_K"][i] - mr["eta_ess_K"][i])),
         dP=100.0 * float(mc["p_sys_W"][i] / mr["p_sys_W"][i] - 1.0),
+        dPmot=100.0 * float(mc["p_motoring_W"][i] / mr["p_motoring_W"][i] - 1.0),
+        dPsup=100.0 * float(mc["p_supply_W"][i] / mr["p_supply_W"][i] - 1.0),
         outcome=int(tr.outcome[i]),
         trust=float(tr.trust[i]),
         first_bad=int(tr.first_bad[i]),
@@ -120,6 +125,10 @@ def main(argv=None) -> int:
     ap.add_argument("--plant-candidates", default="",
                     help="per-plant candidate lists replacing --candidates, e.g. "
                          "'hydraulic+valves=rk4:20;paper=rk4:1,rk4:2'")  # fmt: skip
+    ap.add_argument("--load", default=None, choices=("constant", "quadratic"),
+                    help="the load-torque model (default: the parameter set's own)")  # fmt: skip
+    ap.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                    help="a parameter override, e.g. sensor.tau_T=0 (repeatable)")  # fmt: skip
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
 
@@ -131,17 +140,20 @@ def main(argv=None) -> int:
         return out
 
     refs, cands = parse(a.refs), parse(a.candidates)
+    overrides = {k: float(v) for k, v in (kv.split("=", 1) for kv in a.set)}
     per_plant = dict(kv.split("=") for kv in filter(None, a.plant_candidates.split(";")))
     lines = [
         f"Horizon {a.duration:g} s, float64, bench, key 0; against {refs[-1][0]}:"
-        f"{refs[-1][1]}. Columns: max|dT_e| K, |d eta| K, dP_sys %, dw strict / all "
-        "samples / 0.1 s mean / rms (fractions), outcome, run s, compile s",
+        f"{refs[-1][1]}. Columns: max|dT_e| K, |d eta| K, dP_sys %, dP_motoring %, "
+        "dP_supply %, dw strict / all samples / 0.1 s mean / rms (fractions), outcome, run s, "
+        "compile s",
         "",
     ]
     for case in a.cases.split(","):
         scen, plant, ctrl = case.split("/")
         try:
-            study = resolve(plant, ctrl, "bench", scen, duration=a.duration)
+            study = resolve(plant, ctrl, "bench", scen, duration=a.duration, load=a.load,
+                            overrides=overrides)  # fmt: skip
         except ValueError as e:  # an invalid pairing (jaxcool.setup.check_compatible)
             print(f"{case}: skipped ({e})", flush=True)
             continue
@@ -159,7 +171,8 @@ def main(argv=None) -> int:
                 line = (
                     f"{scen:12s} {plant:17s} {ctrl:18s} noise {noise:3s} "
                     f"{cfg[0]}:{cfg[1]}{'+p' if len(cfg) > 2 else '':<3s} dT {r['dT']:.1e} deta {r['deta']:.1e} "
-                    f"dP {r['dP']:+.3f}% dw {r['dw_strict']:.1e}/{r['dw_all']:.1e}/"
+                    f"dP {r['dP']:+.3f}% dPmot {r['dPmot']:+.3f}% dPsup {r['dPsup']:+.3f}% "
+                    f"dw {r['dw_strict']:.1e}/{r['dw_all']:.1e}/"
                     f"{r['dw_mean']:.1e}/{r['dw_rms']:.1e} [{r.get('dw_at', '')}] "
                     f"out {r['outcome']} trust {r['trust']:.2g} first_bad {r['first_bad']} "
                     f"run {w:.2f} compile {c:.1f}"

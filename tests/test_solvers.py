@@ -182,7 +182,7 @@ def test_rosenbrock_euler_misses_the_speed_target_with_noise(ctrl, scenario):
     """rosenbrock-euler at 2 steps per sample against RK4-40 on the default hydraulic plant,
     20 s: max|dT_e| <= 0.01 K, |d eta_ess| <= 0.01 K, |dP_sys| <= 0.5 %; the speed target
     (max rel d omega <= 1 %) is met without noise and missed with it (backstepping, 20 s:
-    1.10 % with noise, 0.57 % without; docs/solvers.md §5.4), so it is asserted without noise
+    1.08 % with noise, 0.52 % without; docs/solvers.md §5.4), so it is asserted without noise
     only.
 
     Both controllers' runs are flagged at sample 0 (docs/solvers.md §4): the PID's start
@@ -190,8 +190,10 @@ def test_rosenbrock_euler_misses_the_speed_target_with_noise(ctrl, scenario):
     power max(P_L Q_L, 0), which has no stored part to split off (``Plant.stored_energy``), so
     a stiff step that does not resolve the pressure transient of a command jump misses it per
     sample by more than 5 % (backstepping: ratio 1.7 at sample 0 without noise, 170 with; the
-    run's p_motoring_W is within 0.51 %). Not a configuration effect: the paper's model flags
-    the same way (ratios 1.69 and 213)."""
+    run's p_motoring_W is off by 0.41 % here, 0.85 % over 60 s). Without that flow in the
+    check the run without noise is trusted (0.06) and the one with noise is flagged at 13.6 s
+    by the supply power (1.45: its make-up-valve term is not stored either); without both,
+    0.18. Not a configuration effect: the paper's model flags the same way (1.69 and 213)."""
     rows = _errors_pair(ctrl, scenario, "rosenbrock-euler", 2)
     for noise, ((dT, deta, dP, dw), outcome, first) in zip((True, False), rows, strict=True):
         assert dT <= 0.01 and deta <= 0.01 and dP <= 5e-3, (noise, dT, deta, dP, dw)
@@ -208,13 +210,14 @@ def test_implicit_euler_meets_every_target_at_one_step(ctrl, scenario, config):
     every accuracy target, the speed's included. Measured on the configuration each claim was
     made for (``CONFIGS``): backstepping on the paper's model (speed 0.55 % with noise, 0.47 %
     without), the PID on the default plant. On the default plant the backstepping run misses
-    the speed target without noise (1.29 %: the fan runs at its flow regulator's limit, new in
-    issue 13; 0.24 % with the regulator removed): two steps per sample meet it there
+    the speed target without noise (1.17 %, at 13 s: the fan's flow regulator, new in issue
+    13, caps its command until 11.3 s, then the fan slows with its make-up valve open; 0.24 %
+    with the regulator removed): two steps per sample meet it there
     (``test_implicit_euler_at_two_steps_meets_every_target_on_the_default_plant``).
 
     The backstepping run is trusted without noise (ratio 0.50) and flagged with it (14.5 at
     0.7 s): the trust check's motoring-power comparison (see the rosenbrock-euler test),
-    not the speeds or temperatures (without that flow: ratio 0.17)."""
+    not the speeds or temperatures (without that flow: ratio 0.13)."""
     rows = _errors_pair(ctrl, scenario, "implicit-euler", 1, config)
     for noise, ((dT, deta, dP, dw), outcome, _) in zip((True, False), rows, strict=True):
         assert dT <= 0.01 and deta <= 0.01 and dP <= 5e-3 and dw <= 0.01, (noise, dT, deta,
@@ -226,8 +229,9 @@ def test_implicit_euler_meets_every_target_at_one_step(ctrl, scenario, config):
 def test_implicit_euler_at_two_steps_meets_every_target_on_the_default_plant():
     """``implicit-euler`` at two steps per sample (``Plant.stiff_dt``, its default) with the
     backstepping on paper-test2, default plant, 20 s, noise on and off: every accuracy target
-    (speed 0.46 % with noise, 0.63 % without), where one step misses the speed without noise
-    (1.29 %, test above)."""
+    (speed 0.46 % with noise, 0.58 % without), where one step misses the speed without noise
+    (1.17 %, test above). Both runs are flagged by the motoring-power comparison (ratios 13.4
+    and 1.1), as every noisy stiff run is (see the rosenbrock-euler test)."""
     rows = _errors_pair("backstepping", "paper-test2", "implicit-euler", 2)
     for noise, ((dT, deta, dP, dw), _, _) in zip((True, False), rows, strict=True):
         assert dT <= 0.01 and deta <= 0.01 and dP <= 5e-3 and dw <= 0.01, (noise, dT, deta,
@@ -302,8 +306,8 @@ def test_tuning_gradient_within_1pc_of_the_reference(solver, m, config):
     bench's stiffer check valves its run is past it wherever noise opens the fan's make-up valve
     and is flagged (the test below; its gradient is 0.09 % off there all the same, not a claim).
     ``implicit-euler`` takes two steps per sample (``Plant.stiff_dt``; 0.5 % on the default
-    plant): at one step its gradient is 3-6 % off wherever the fan's flow regulator (issue 13)
-    caps the noisy fan command (3.1 % on the default, 4.4 % on the paper's model; 0.01-0.4 %
+    plant): at one step its gradient is 1-6 % off wherever the fan's flow regulator (issue 13)
+    caps the noisy fan command (3.1 % on the default, 4.4 % on the paper's model; 0.01-0.3 %
     with the regulator removed)."""
     g_ref, out_ref, _ = _tuning_gradient("rk4", 40)[config]
     g, out, first = _tuning_gradient(solver, m)[config]
@@ -315,10 +319,12 @@ def test_tuning_gradient_within_1pc_of_the_reference(solver, m, config):
 
 def test_rk4_20_is_flagged_where_a_make_up_valve_opens():
     """RK4 at 0.25 ms (20 sub-steps) on the default plant, 5 s of paper-test2 with noise: the
-    noise opens the fan's make-up check valve (P_Lf < 0 in 2 % of RK4-40's samples), whose
-    mode is past RK4-20's stability limit with the bench's check valve (|lambda h| = 3.1, see
-    ``OLD_CHECK_VALVES``): flagged; with the old valves (1.9) trusted. The same runs as the
-    gradient test's."""
+    noise opens the fan's make-up check valve (P_Lf < 0 in 2 % of RK4-40's samples, down to
+    -0.07 MPa), whose mode is past RK4-20's stability limit with the bench's check valve
+    (|lambda h| = 3.1, see ``OLD_CHECK_VALVES``): RK4-20's P_Lf never goes below 0. Flagged
+    (at 1.4 s), by the motoring power max(P_L Q_L, 0), whose sign that chatter flips (without
+    that flow in the check: ratio 0.27, the speeds agree per sample); with the old valves
+    (|lambda h| = 1.9) trusted. The same runs as the gradient test's."""
     runs = _tuning_gradient("rk4", 20)
     _, out, first = runs["default"]
     assert out == Outcome.UNTRUSTED_STEP and first > 0, (out, first)
