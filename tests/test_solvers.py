@@ -300,7 +300,7 @@ def _tuning_gradient(solver, m):
 ])  # fmt: skip
 def test_tuning_gradient_within_1pc_of_the_reference(solver, m, config):
     """RK4 at 20 sub-steps and the fast solver: tuning gradient within 1 % of RK4-40's (RK4-40
-    on the default plant: within 0.05 % of RK4-80's, docs/solvers.md §5.3), RK4's runs trusted.
+    on the default plant: within 0.05 % of RK4-80's, docs/solvers.md §5.4), RK4's runs trusted.
 
     RK4-20 is measured with ``OLD_CHECK_VALVES`` (0.07 %), inside its stability limit: with the
     bench's stiffer check valves its run is past it wherever noise opens the fan's make-up valve
