@@ -97,7 +97,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--gains", metavar="FILE", help="gains from a tuning run's best_gains.json "
                     "(replacing the config's controller and gains)")
     sw.add_argument("--uncertainty", metavar="FILE",
-                    help="uncertainty spec TOML (default: the config's, else the bundled one)")
+                    help="uncertainty spec: a TOML file or a bundled name (default, hard; "
+                    "default: the config's, else the bundled default)")
     sw.add_argument("--grad-worst", type=int, default=0, metavar="K",
                     help="also the gradient sensitivity of the K worst samples (forward-mode AD)")
     sw.add_argument("--no-plots", action="store_true", help="write no PNG plots")

@@ -23,7 +23,9 @@ _DIST_KEYS = {
     "uniform": ("low", "high", "spread"),
     "lognormal": ("sigma", "median", "truncate"),
 }
-_TOP_KEYS = ("params", "scenario", "noise", "description")
+_TOP_KEYS = ("params", "scenario", "noise", "description", "base")
+#: The specs bundled in ``jaxcool/data`` (``uncertainty-<name>.toml``), selectable by name.
+BUNDLED_SPECS = ("default", "hard")
 DEFAULT_SPEC_FILE = "uncertainty-default.toml"
 
 
@@ -144,8 +146,13 @@ def _param_entries(table: Any, prefix: str, valid: set[str], top: str = ""
     return out
 
 
-def parse_spec(data: dict[str, Any], prefix: str = "") -> UncertaintySpec:
+def parse_spec(data: dict[str, Any], prefix: str = "", source: str | Path | None = None
+               ) -> UncertaintySpec:  # fmt: skip
     """Validate a spec dict (as read from TOML) into an ``UncertaintySpec``.
+
+    ``base`` (optional): a bundled spec's name or a spec file (relative to the folder of
+    ``source``, the file that holds ``data``); this spec is that one with each quantity it
+    lists replaced (in the base's order) or added (after the base's).
 
     Raises ``SpecError`` (a ``ConfigError``) naming the field (under ``prefix``, e.g.
     ``"sweep.toml: uncertainty."``) and its valid values. The checks that need the nominal
@@ -174,6 +181,8 @@ def parse_spec(data: dict[str, Any], prefix: str = "") -> UncertaintySpec:
         raise SpecError(f"{top}: uncertainty for {twice} is given twice (a dotted key and a nested "
                         "table name the same parameter)")  # fmt: skip
     entries = tuple(_entry(name, table, prefix) for name, table in items)
+    if "base" in data:
+        entries = _on_base(data["base"], entries, prefix, source)
     if not entries:
         raise SpecError(f"{top}: the uncertainty spec samples nothing: give at least one of "
                         "[params.*], [scenario.*], [noise.sigma]")  # fmt: skip
@@ -183,12 +192,35 @@ def parse_spec(data: dict[str, Any], prefix: str = "") -> UncertaintySpec:
     return UncertaintySpec(entries, description)
 
 
-def load_spec(path: str | Path | None = None) -> UncertaintySpec:
-    """Read and validate a spec TOML file; ``None`` or ``"default"`` is the bundled one."""
-    if path is None or str(path) == "default":
-        text = resources.files("jaxcool").joinpath("data", DEFAULT_SPEC_FILE).read_text()
-        return parse_spec(tomllib.loads(text))
-    return parse_spec(read_toml(path), prefix=f"{path}: ")
+def _on_base(base: Any, entries: tuple[Entry, ...], prefix: str,
+             source: str | Path | None) -> tuple[Entry, ...]:  # fmt: skip
+    """``entries`` laid over the spec named by ``base``: same name replaces, new ones append."""
+    if not isinstance(base, str) or not base:
+        raise SpecError(f"{prefix}base = {base!r}: must be a bundled spec's name "
+                        f"({', '.join(BUNDLED_SPECS)}) or a spec file (.toml)")  # fmt: skip
+    if base.endswith(".toml") and source is not None and not Path(base).is_absolute():
+        base = str(Path(source).parent / base)
+    if source is not None and Path(base).resolve() == Path(source).resolve():
+        raise SpecError(f"{prefix}base = {base!r} names this spec itself")
+    own = {e.name: e for e in entries}
+    under = load_spec(base, f"{prefix}base").entries
+    merged = tuple(own.pop(e.name, e) for e in under)
+    return merged + tuple(e for e in entries if e.name in own)
+
+
+def load_spec(path: str | Path | None = None, where: str = "uncertainty spec") -> UncertaintySpec:
+    """Read and validate a spec: a TOML file, or a bundled spec by name (``BUNDLED_SPECS``;
+    ``None`` is ``"default"``). ``where`` names the field that gave ``path`` in errors."""
+    name = "default" if path is None else str(path)
+    if not name.endswith(".toml") and not Path(name).exists():
+        if name not in BUNDLED_SPECS:
+            raise SpecError(f"{where} = {name!r}: not a bundled spec "
+                            f"({', '.join(BUNDLED_SPECS)}) nor a .toml file")  # fmt: skip
+        with resources.as_file(resources.files("jaxcool").joinpath(
+                "data", f"uncertainty-{name}.toml")) as f:  # fmt: skip
+            return parse_spec(tomllib.loads(f.read_text()), prefix=f"bundled spec {name!r}: ",
+                              source=f)  # fmt: skip
+    return parse_spec(read_toml(path), prefix=f"{path}: ", source=path)
 
 
 def spec_to_dict(spec: UncertaintySpec) -> dict[str, Any]:

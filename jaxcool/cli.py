@@ -287,7 +287,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from .uncertainty import load_spec, spec_to_dict
 
     cfg = read_sweep_config(args.config)
-    spec = load_spec(args.uncertainty) if args.uncertainty else cfg.uncertainty
+    spec = load_spec(args.uncertainty, "--uncertainty") if args.uncertainty else cfg.uncertainty
     n = args.n if args.n is not None else cfg.n
     if n is None:
         raise InputError("give the number of samples with --n N (or n = N in the config)")

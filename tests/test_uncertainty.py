@@ -328,3 +328,60 @@ def test_varying_scenario_leaves_are_exactly_the_sampled_ones():
     ref = jax.tree_util.tree_map(lambda x: x[3], S.scenario)
     for a, b in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(ref), strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+# --- bundled specs by name, and specs built on a base ----------------------------------------
+
+
+def test_hard_spec_is_the_default_with_its_own_entries_replaced():
+    default, hard = U.load_spec("default"), U.load_spec("hard")
+    assert U.load_spec() == default
+    # Same quantities in the same order (so samples.csv columns line up between the two).
+    assert hard.names == default.names
+    changed = {e.name for e, d in zip(hard.entries, default.entries) if e != d}
+    assert changed == {"pump.w", "fan.w", "sensor.tau_T", "pump.P_S", "fan.P_S"}
+    U.check_spec(hard, PARAMS, SCEN)
+    s = U.sample(hard, PARAMS, SCEN, KEY, jnp.arange(4096))
+    tau = np.asarray(s.params.sensor.tau_T)
+    w = np.asarray(s.params.fan.w) / float(PARAMS.fan.w)
+    ps = np.asarray(s.params.pump.P_S) / float(PARAMS.pump.P_S)
+    assert 1.0 <= tau.min() < 1.1 and 9.9 < tau.max() <= 10.0
+    assert 0.7 <= w.min() < 0.71 and 1.29 < w.max() <= 1.3
+    assert 0.8 <= ps.min() < 0.81 and 0.99 < ps.max() <= 1.0
+
+
+def test_a_spec_file_may_build_on_a_base(tmp_path):
+    base = tmp_path / "base.toml"
+    base.write_text('[params.C_e]\ndist = "uniform"\nlow = 0.9\nhigh = 1.1\n'
+                    '[params.C_r]\ndist = "normal"\nstd = 0.05\n')
+    top = tmp_path / "sub" / "top.toml"
+    top.parent.mkdir()
+    top.write_text('base = "../base.toml"\n[params.C_r]\ndist = "normal"\nstd = 0.2\n'
+                   '[scenario.T_inf]\ndist = "uniform"\nmode = "offset"\nlow = -1.0\nhigh = 1.0\n')
+    spec = U.load_spec(top)
+    assert spec.names == ("C_e", "C_r", "scenario.T_inf")
+    assert spec.entries[0] == U.load_spec(base).entries[0]
+    assert spec.entries[1].scale == pytest.approx(0.2)
+    # The merged spec writes out (config.json) without its base and reads back equal.
+    assert U.parse_spec(U.spec_to_dict(spec)) == spec
+
+
+def test_unknown_bundled_spec_and_bad_base_are_named(tmp_path):
+    with pytest.raises(U.SpecError, match=r"'hardest': not a bundled spec \(default, hard\)"):
+        U.load_spec("hardest")
+    f = tmp_path / "u.toml"
+    f.write_text('base = "u.toml"\n[params.C_e]\ndist = "normal"\nstd = 0.1\n')
+    with pytest.raises(U.SpecError, match="names this spec itself"):
+        U.load_spec(f)
+    f.write_text('base = 3\n[params.C_e]\ndist = "normal"\nstd = 0.1\n')
+    with pytest.raises(U.SpecError, match=r"u.toml: base = 3: must be a bundled spec"):
+        U.load_spec(f)
+    # A sweep config's bundled name is checked against the config's own field.
+    from jaxcool.sweep import read_sweep_config
+
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text('uncertainty = "hrd"\n')
+    with pytest.raises(ValueError, match=r"sweep.toml: uncertainty = 'hrd': not a bundled spec"):
+        read_sweep_config(cfg)
+    cfg.write_text('uncertainty = "hard"\n')
+    assert read_sweep_config(cfg).uncertainty == U.load_spec("hard")

@@ -64,7 +64,7 @@ def _gains(t: Table, base: Any) -> dict[str, float]:
 
 def read_sweep_config(path: Any = None) -> SweepConfig:
     """Read and validate a sweep config TOML (``None``: every default). ``uncertainty`` is
-    ``"default"`` (the bundled spec), a TOML path or an inline table; relative paths are
+    a bundled spec's name (``"default"``, ``"hard"``), a TOML path or an inline table; relative paths are
     relative to the config file's folder."""
     t = Table({} if path is None else read_toml(path), path, "", allowed=FIELDS,
               error=SweepConfigError)  # fmt: skip
@@ -75,7 +75,7 @@ def read_sweep_config(path: Any = None) -> SweepConfig:
     if isinstance(unc, dict):
         spec = parse_spec(unc, prefix=f"{t.name('uncertainty')}.")
     else:
-        spec = load_spec(t.local_path("uncertainty", "default"))
+        spec = load_spec(t.local_path("uncertainty", "default"), t.name("uncertainty"))
     sim = t.get("sim", {})
     if not isinstance(sim, dict):
         raise t.fail("sim", f" = {sim!r}: must be a table")

@@ -50,7 +50,7 @@ class RobustSpec:
 
 def load_robust(path: str | Path) -> RobustSpec:
     """Read ``[risk]`` (measure, alpha, k, samples, failure_penalty, controller_model,
-    uncertainty: ``"default"`` or a spec TOML relative to this file) from TOML."""
+    uncertainty: a bundled spec's name or a spec TOML relative to this file) from TOML."""
     r = Table(read_toml(path), path, "", allowed=("risk",)).table("risk", (
         "measure", "alpha", "k", "samples", "failure_penalty", "controller_model", "uncertainty"))
     unc = r.local_path("uncertainty", "default")
@@ -60,7 +60,7 @@ def load_robust(path: str | Path) -> RobustSpec:
                       samples=r.number("samples", 16, 2, 4096, integer=True),
                       failure_penalty=r.number("failure_penalty", 10.0, 0.0, 1e6),
                       controller_model=r.choice("controller_model", CONTROLLER_MODELS, "nominal"),
-                      spec=load_spec(unc), source=str(path))  # fmt: skip
+                      spec=load_spec(unc, r.name("uncertainty")), source=str(path))  # fmt: skip
 
 
 def risk(J: Any, rs: RobustSpec) -> Any:
