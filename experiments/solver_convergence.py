@@ -17,7 +17,8 @@ The power figures: ``dP`` (P_sys, Remark 3), ``dPmot`` (p_motoring_W) and ``dPsu
 
 Candidates run with the trust check on every sample (``save_every=1``: each sample is its own
 block), a stricter check than the default one sample in 20; ``out``/``trust``/``first_bad``
-are its outcome, largest ratio and first flagged sample.
+are its outcome, largest ratio (and the motoring powers' apart, docs/solvers.md §4) and first
+flagged sample.
 
 A candidate ``solver:m+p`` runs with C_e changed by ``PERTURB`` (1e-9 relative): how far a
 perturbation far below any solver error moves the run, i.e. whether the pointwise comparison is
@@ -103,6 +104,7 @@ def compare(study, ref, tr, i: int) -> dict:
         dPsup=100.0 * float(mc["p_supply_W"][i] / mr["p_supply_W"][i] - 1.0),
         outcome=int(tr.outcome[i]),
         trust=float(tr.trust[i]),
+        trust_mot=float(tr.trust_motoring[i]),
         first_bad=int(tr.first_bad[i]),
     )
     return out
@@ -174,7 +176,8 @@ def main(argv=None) -> int:
                     f"dP {r['dP']:+.3f}% dPmot {r['dPmot']:+.3f}% dPsup {r['dPsup']:+.3f}% "
                     f"dw {r['dw_strict']:.1e}/{r['dw_all']:.1e}/"
                     f"{r['dw_mean']:.1e}/{r['dw_rms']:.1e} [{r.get('dw_at', '')}] "
-                    f"out {r['outcome']} trust {r['trust']:.2g} first_bad {r['first_bad']} "
+                    f"out {r['outcome']} trust {r['trust']:.2g} (motoring {r['trust_mot']:.2g}) "
+                    f"first_bad {r['first_bad']} "
                     f"run {w:.2f} compile {c:.1f}"
                 )
                 print(line, flush=True)

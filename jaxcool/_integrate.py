@@ -60,4 +60,8 @@ SOLVERS: dict[str, Callable[..., Any]] = {
     "exp-euler": exp_euler_steps,
     "implicit-euler": implicit_euler_steps,
 }
+#: Stability limit of each explicit solver on a real negative mode: |lambda dt| below it
+#: (RK4: |R(z)| = 1 at z = -2.785). ``simulate`` flags a run whose sub-step puts the plant's
+#: ``stiffest_rate`` past it (docs/solvers.md §4).
+STABILITY_LIMIT: dict[str, float] = {"rk4": 2.785}
 PLANT_AWARE: frozenset[str] = frozenset({"rosenbrock-euler", "ros2", "exp-euler", "implicit-euler"})

@@ -185,6 +185,8 @@ def status(traj: Any) -> dict[str, Any]:
     bounds, 3 an untrusted step); ``sound``: outcome 0, the run can be trusted; ``finite``: no step produced NaN or
     inf (a run that blew up within floating-point range is finite but not sound);
     ``first_bad_sample``: the control sample where the run stopped being sound, -1 if none;
+    ``motoring_resolved``: whether the trust check found ``p_motoring_W`` resolved (it is left
+    out of ``outcome``, ``docs/solvers.md`` §4);
     ``guard_samples``, ``saturated_samples``: samples where a controller guard, or any actuator
     limit, acted; ``limit_events``: every limit that acted, summed over samples.
     """
@@ -193,6 +195,7 @@ def status(traj: Any) -> dict[str, Any]:
         "sound": traj.outcome == Outcome.SOUND,
         "finite": traj.outcome != Outcome.NONFINITE,
         "first_bad_sample": traj.first_bad,
+        "motoring_resolved": traj.motoring_resolved,
         "guard_samples": traj.acc.guard,
         "limit_events": traj.acc.limit,
         "saturated_samples": traj.acc.sat,

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from ._actuator import clip_opening
-from ._integrate import PLANT_AWARE, SOLVERS
+from ._integrate import PLANT_AWARE, SOLVERS, STABILITY_LIMIT
 from ._metrics import TARGET_EXCESS, Accumulator, Outcome, accumulate, init_accumulator
 from ._params import PlantParams, cast
 from ._pytree import pytree_dataclass, static_field
@@ -28,7 +28,7 @@ from ._scenario import Scenario
 from ._signals import Command, ControllerInfo, Disturbance, Measurement, Reference
 from ._stiff import disagreement
 from .controllers._base import Controller
-from .plants._base import Flows, Plant, PlantState
+from .plants._base import MOTORING_FLOWS, Flows, Plant, PlantState
 
 #: Sensor noise of the paper: band-limited white noise of power 1e-5 sampled at 5 ms, i.e. a
 #: variance of 1e-5 / 5e-3 = 2e-3 (sigma = 0.0447) in each sensor's unit (docs/model.md).
@@ -64,8 +64,9 @@ class SimConfig:
     solver: str | None = None
     #: Re-integrate the first sample of every saved block (RK4: at half the step; a stiff
     #: solver: by RK4 at the plant's ``default_dt``) and flag the run
-    #: ``Outcome.UNTRUSTED_STEP`` where the two disagree (``docs/solvers.md`` §4); costs one
-    #: extra sample per ``save_every`` samples. The states and metrics are unchanged.
+    #: ``Outcome.UNTRUSTED_STEP`` where the two disagree (``docs/solvers.md`` §4; the
+    #: motoring powers apart, ``Trajectory.trust_motoring``); costs one extra sample per
+    #: ``save_every`` samples. The states and metrics are unchanged.
     trust_check: bool = True
 
     def __post_init__(self) -> None:
@@ -114,6 +115,9 @@ class Trajectory:
     first_bad: Any  # first control sample whose step was not sound, -1 if none
     T_ref: Any  # offset of the temperature states [K]
     trust: Any  # largest trust-check disagreement of the run (<= 1 trusted; 0 if unchecked)
+    #: the same for the motoring powers, which the verdict leaves out (docs/solvers.md §4):
+    #: ``p_motoring_W`` is resolved where it is <= 1
+    trust_motoring: Any
     duration: float = static_field(default=0.0)  # simulated time [s]
     control_dt: float = static_field(default=5e-3)
     save_dt: float = static_field(default=0.1)
@@ -129,6 +133,11 @@ class Trajectory:
     def T_r(self) -> Any:
         """Radiator temperature at the saved samples [K]."""
         return self.state.dT_r + jnp.expand_dims(self.T_ref, -1)
+
+    @property
+    def motoring_resolved(self) -> Any:
+        """Whether the trust check found the motoring powers (``p_motoring_W``) resolved."""
+        return self.trust_motoring <= 1.0
 
     @property
     def sound(self) -> Any:
@@ -238,6 +247,7 @@ class _Carry:
     outcome: Any
     first_bad: Any
     trust: Any
+    trust_motoring: Any
 
 
 @pytree_dataclass
@@ -336,12 +346,14 @@ def simulate(
         ok = finite & plant.within_bounds(new_state, params)
         if check:
             fine = fine_solve(f, cs.t, (c.state, c.quad))
-            ratio = disagreement((c.state, c.quad), (new_state, new_quad), fine, trust_tol,
-                                 lambda s: plant.stored_energy(s, params), Ts)  # fmt: skip
+            ratio, ratio_mot = disagreement((c.state, c.quad), (new_state, new_quad), fine,
+                                            trust_tol, lambda s: plant.stored_energy(s, params),
+                                            Ts, MOTORING_FLOWS)  # fmt: skip
             untrusted = ok & (c.first_bad < 0) & ~(ratio <= 1.0)  # NaN reads as untrusted
             trust = jnp.where(ok, jnp.maximum(c.trust, ratio), c.trust)
+            trust_mot = jnp.where(ok, jnp.maximum(c.trust_motoring, ratio_mot), c.trust_motoring)
         else:
-            untrusted, trust = False, c.trust
+            untrusted, trust, trust_mot = False, c.trust, c.trust_motoring
         # An unsound step freezes the run at its last sound state and is reported.
         new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_state, c.state)
         new_quad = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_quad, c.quad)
@@ -361,7 +373,8 @@ def simulate(
                          cs.info.signals.get(TARGET_EXCESS, 0.0))  # fmt: skip
         record = _Record(t=cs.t, state=c.state, meas=cs.meas, command=cs.applied, T_ed=cs.T_ed,
                          dist=cs.dist, info=cs.info)  # fmt: skip
-        return _Carry(new_state, new_quad, cs.cstate, acc, outcome, first_bad, trust), record
+        return (_Carry(new_state, new_quad, cs.cstate, acc, outcome, first_bad, trust, trust_mot),
+                record)
 
     def block(carry: _Carry, b: Any) -> tuple[_Carry, _Record]:
         """``save_every`` samples; records the first of them."""
@@ -379,13 +392,17 @@ def simulate(
 
     state0 = plant.init_state(params, scenario.init, dtype)
     z = jnp.zeros((), dtype)
-    # A stiff solver on a plant it was not validated on is untrusted from the start.
-    flagged = solver in PLANT_AWARE and not plant.stiff_validated
+    # A stiff solver on a plant it was not validated on is untrusted from the start, and so
+    # is an explicit sub-step past its stability limit on the plant's stiffest known mode.
+    flagged = jnp.asarray(solver in PLANT_AWARE and not plant.stiff_validated)
+    if solver in STABILITY_LIMIT:
+        flagged |= ~(plant.stiffest_rate(params) * dt < STABILITY_LIMIT[solver])
     carry0 = _Carry(state=state0, quad=Flows.zeros(z),
                     cstate=controller.init_state(model, gains, dtype), acc=init_accumulator(dtype),
-                    outcome=jnp.asarray(Outcome.UNTRUSTED_STEP if flagged else Outcome.SOUND,
-                                        jnp.int32),
-                    first_bad=jnp.asarray(0 if flagged else -1, jnp.int32), trust=z)  # fmt: skip
+                    outcome=jnp.where(flagged, Outcome.UNTRUSTED_STEP,
+                                      Outcome.SOUND).astype(jnp.int32),
+                    first_bad=jnp.where(flagged, 0, -1).astype(jnp.int32), trust=z,
+                    trust_motoring=z)  # fmt: skip
     carry, rec = jax.lax.scan(block, carry0, jnp.arange(n_blocks))
     if rem:
 
@@ -397,6 +414,7 @@ def simulate(
         t=rec.t, state=rec.state, meas=rec.meas, command=rec.command, T_ed=rec.T_ed,
         dist=rec.dist, info=rec.info, final_state=carry.state, quad=carry.quad, acc=carry.acc,
         outcome=carry.outcome, first_bad=carry.first_bad, T_ref=params.T_ref, trust=carry.trust,
+        trust_motoring=carry.trust_motoring,
         duration=n * config.control_dt, control_dt=config.control_dt,
         save_dt=config.save_every * config.control_dt, settle=float(scenario.settle),
         soft_peak_tau=config.soft_peak_tau,

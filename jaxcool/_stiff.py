@@ -22,6 +22,7 @@ the sample's increment to ``y0`` once (float32-safe, as ``rk4_steps``).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any
 
@@ -223,13 +224,16 @@ TRUST_FLOW_FLOOR_W = 10.0
 
 
 def disagreement(y0: Any, y_run: Any, y_fine: Any, tol: Any, storage: Callable,
-                 period: Any) -> Any:  # fmt: skip
+                 period: Any, apart: tuple[str, ...] = ()) -> tuple[Any, Any]:  # fmt: skip
     """How far two integrations of one sample from ``y0 = (state, quad)`` disagree, in units
-    of the trust tolerances: <= 1 trusted, > 1 (or NaN) not.
+    of the trust tolerances: <= 1 trusted, > 1 (or NaN) not. Returns ``(ratio, ratio_apart)``:
+    the largest over the states and the flows but those named in ``apart``, and the largest
+    over those (0 if none).
 
-    ``y_run`` is the run's step and ``y_fine`` the same sample at half the step; ``tol`` a
+    ``y_run`` is the run's step and ``y_fine`` the same sample at a finer step; ``tol`` a
     state pytree of absolute tolerances (``Plant.trust_tolerance``; inf: not compared);
-    ``storage`` the plant's stored energy (``Plant.stored_energy``); ``period`` [s].
+    ``storage`` the plant's stored energy (``Plant.stored_energy``); ``period`` [s]; ``apart``:
+    names of ``quad``'s fields reported apart (``Plant.unresolved_flows``, docs/solvers.md §4).
     The flows are compared net of their stored energy: a stiff solver's end-of-sample
     pressure may differ by a few per cent between the two steps, and its compressed-oil
     energy with it, but that part telescopes over samples; the rest does not.
@@ -244,6 +248,13 @@ def disagreement(y0: Any, y_run: Any, y_fine: Any, tol: Any, storage: Callable,
         return jnp.abs(net_a - net_b) / (TRUST_FLOW_RTOL * (jnp.abs(net_b) + floor))
 
     dq = _tm(flow, qa, qb, q0, S0, Sa, Sb)
-    leaves = jax.tree_util.tree_leaves((ds, dq))
-    # NaN-propagating maximum: a non-finite step must never read as trusted.
+    names = [f.name for f in dataclasses.fields(dq)]
+    main = jax.tree_util.tree_leaves(ds) + [getattr(dq, n) for n in names if n not in apart]
+    rest = [getattr(dq, n) for n in names if n in apart]
+    return _nanmax(main), (_nanmax(rest) if rest else jnp.zeros((), main[0].dtype))
+
+
+def _nanmax(leaves: list) -> Any:
+    """The largest of scalar ``leaves``, NaN if any is: a non-finite step never reads as
+    trusted."""
     return jnp.max(jnp.stack([jnp.asarray(x, leaves[0].dtype) for x in leaves]))

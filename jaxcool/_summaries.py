@@ -38,9 +38,11 @@ def verdict(status: dict[str, Any], saturation_fraction: float, control_dt: floa
                 Outcome.OUT_OF_BOUNDS: "the state left its physical bounds"}.get(
                     code, f"outcome {Outcome(code).name}" if code in set(Outcome) else f"outcome {code}")  # fmt: skip
         return f"FAILED ({what}{at}; the metrics describe a frozen run)", False
+    note = ("" if status.get("motoring_resolved", True) else
+            " (p_motoring_W unresolved by this step: use the plant's default solver for it)")
     if saturation_fraction >= SATURATED_FRACTION:
-        return f"sound but saturated {100 * saturation_fraction:.0f} % of samples", True
-    return "sound", True
+        return f"sound but saturated {100 * saturation_fraction:.0f} % of samples{note}", True
+    return "sound" + note, True
 
 
 def simulate_lines(title: str, m: dict[str, Any], st: dict[str, Any], duration: float,

@@ -154,6 +154,9 @@ def test_verdict_sound_saturated_failed():
     assert not ok and v.startswith("UNTRUSTED") and "t = 1 s" in v and "frozen" not in v
     v, ok = verdict({"outcome": 2, "first_bad_sample": 3}, 0.0)
     assert not ok and "physical bounds" in v
+    # a trusted run whose motoring power the step did not resolve says so and stays trusted
+    v, ok = verdict({"outcome": 0, "motoring_resolved": False}, 0.1)
+    assert ok and v.startswith("sound") and "p_motoring_W unresolved" in v
 
 
 def _m(e, p):

@@ -182,23 +182,28 @@ def test_rosenbrock_euler_misses_the_speed_target_with_noise(ctrl, scenario):
     """rosenbrock-euler at 2 steps per sample against RK4-40 on the default hydraulic plant,
     20 s: max|dT_e| <= 0.01 K, |d eta_ess| <= 0.01 K, |dP_sys| <= 0.5 %; the speed target
     (max rel d omega <= 1 %) is met without noise and missed with it (backstepping, 20 s:
-    1.08 % with noise, 0.52 % without; docs/solvers.md §5.4), so it is asserted without noise
+    1.02 % with noise, 0.52 % without; docs/solvers.md §5.4), so it is asserted without noise
     only.
 
-    Both controllers' runs are flagged at sample 0 (docs/solvers.md §4): the PID's start
-    transient is off pointwise; and since issue 13 the trust check also compares the motoring
-    power max(P_L Q_L, 0), which has no stored part to split off (``Plant.stored_energy``), so
-    a stiff step that does not resolve the pressure transient of a command jump misses it per
-    sample by more than 5 % (backstepping: ratio 1.7 at sample 0 without noise, 170 with; the
-    run's p_motoring_W is off by 0.41 % here, 0.85 % over 60 s). Without that flow in the
-    check the run without noise is trusted (0.06) and the one with noise is flagged at 13.6 s
-    by the supply power (1.45: its make-up-valve term is not stored either); without both,
-    0.18. Not a configuration effect: the paper's model flags the same way (1.69 and 213)."""
+    The trust check (docs/solvers.md §4): the backstepping run with noise, the one that misses,
+    is flagged (at 13.2 s, ratio 1.2, the supply power's make-up-valve term), the one without
+    is trusted (0.06); the PID's runs are flagged at sample 0 (its start transient is off
+    pointwise, ratio 1.9). The motoring power, which the verdict leaves out, is unresolved
+    with noise (ratio 360: the step does not resolve the pressure transient of a command
+    jump, where max(P_L Q_L, 0) switches)."""
+    st, tr = _pair(ctrl, scenario, "rosenbrock-euler", 2)
     rows = _errors_pair(ctrl, scenario, "rosenbrock-euler", 2)
     for noise, ((dT, deta, dP, dw), outcome, first) in zip((True, False), rows, strict=True):
         assert dT <= 0.01 and deta <= 0.01 and dP <= 5e-3, (noise, dT, deta, dP, dw)
         assert dw <= (0.02 if noise else 0.01), (noise, dw)
-        assert outcome == Outcome.UNTRUSTED_STEP and first == 0, (noise, outcome, first)
+        if ctrl == "pid":
+            assert outcome == Outcome.UNTRUSTED_STEP and first == 0, (noise, outcome, first)
+        elif noise:
+            assert outcome == Outcome.UNTRUSTED_STEP and first > 0, (noise, outcome, first)
+        else:
+            assert outcome == Outcome.SOUND, (noise, outcome, first)
+    if ctrl == "backstepping":
+        assert float(tr.trust_motoring[0]) > 1.0 and not bool(tr.motoring_resolved[0])
 
 
 @pytest.mark.parametrize("ctrl, scenario, config", [
@@ -215,27 +220,36 @@ def test_implicit_euler_meets_every_target_at_one_step(ctrl, scenario, config):
     with the regulator removed): two steps per sample meet it there
     (``test_implicit_euler_at_two_steps_meets_every_target_on_the_default_plant``).
 
-    The backstepping run is trusted without noise (ratio 0.50) and flagged with it (14.5 at
-    0.7 s): the trust check's motoring-power comparison (see the rosenbrock-euler test),
-    not the speeds or temperatures (without that flow: ratio 0.13)."""
+    The backstepping runs are trusted (ratios 0.24 and 0.08), their motoring power unresolved
+    with noise (16.5; see the rosenbrock-euler test); the PID's are flagged at sample 0 (its
+    start transient, 4.4)."""
+    _, tr = _pair(ctrl, scenario, "implicit-euler", 1, config)
     rows = _errors_pair(ctrl, scenario, "implicit-euler", 1, config)
-    for noise, ((dT, deta, dP, dw), outcome, _) in zip((True, False), rows, strict=True):
+    for noise, ((dT, deta, dP, dw), outcome, first) in zip((True, False), rows, strict=True):
         assert dT <= 0.01 and deta <= 0.01 and dP <= 5e-3 and dw <= 0.01, (noise, dT, deta,
                                                                             dP, dw)  # fmt: skip
         if ctrl == "backstepping":
-            assert outcome == (Outcome.UNTRUSTED_STEP if noise else Outcome.SOUND), noise
+            assert outcome == Outcome.SOUND, (noise, outcome, first)
+        else:
+            assert outcome == Outcome.UNTRUSTED_STEP and first == 0, (noise, outcome, first)
+    if ctrl == "backstepping":
+        assert not bool(tr.motoring_resolved[0])
 
 
 def test_implicit_euler_at_two_steps_meets_every_target_on_the_default_plant():
     """``implicit-euler`` at two steps per sample (``Plant.stiff_dt``, its default) with the
     backstepping on paper-test2, default plant, 20 s, noise on and off: every accuracy target
     (speed 0.46 % with noise, 0.58 % without), where one step misses the speed without noise
-    (1.17 %, test above). Both runs are flagged by the motoring-power comparison (ratios 13.4
-    and 1.1), as every noisy stiff run is (see the rosenbrock-euler test)."""
+    (1.17 %, test above). Both runs are trusted (ratios 0.22 and 0.07), so the tuner takes
+    them; their motoring power is unresolved (14.7 and 1.06: see the rosenbrock-euler test),
+    so a cost on it refuses them."""
+    _, tr = _pair("backstepping", "paper-test2", "implicit-euler", 2)
     rows = _errors_pair("backstepping", "paper-test2", "implicit-euler", 2)
-    for noise, ((dT, deta, dP, dw), _, _) in zip((True, False), rows, strict=True):
+    for noise, ((dT, deta, dP, dw), outcome, _) in zip((True, False), rows, strict=True):
         assert dT <= 0.01 and deta <= 0.01 and dP <= 5e-3 and dw <= 0.01, (noise, dT, deta,
                                                                             dP, dw)  # fmt: skip
+        assert outcome == Outcome.SOUND, noise
+    assert not bool(tr.motoring_resolved[0])
 
 
 def test_defaults_come_from_the_plant():
@@ -320,14 +334,16 @@ def test_tuning_gradient_within_1pc_of_the_reference(solver, m, config):
 def test_rk4_20_is_flagged_where_a_make_up_valve_opens():
     """RK4 at 0.25 ms (20 sub-steps) on the default plant, 5 s of paper-test2 with noise: the
     noise opens the fan's make-up check valve (P_Lf < 0 in 2 % of RK4-40's samples, down to
-    -0.07 MPa), whose mode is past RK4-20's stability limit with the bench's check valve
-    (|lambda h| = 3.1, see ``OLD_CHECK_VALVES``): RK4-20's P_Lf never goes below 0. Flagged
-    (at 1.4 s), by the motoring power max(P_L Q_L, 0), whose sign that chatter flips (without
-    that flow in the check: ratio 0.27, the speeds agree per sample); with the old valves
-    (|lambda h| = 1.9) trusted. The same runs as the gradient test's."""
+    -0.07 MPa), whose mode (``Plant.stiffest_rate``) is past RK4-20's stability limit with the
+    bench's check valve (|lambda h| = 3.1 > 2.785, see ``OLD_CHECK_VALVES``): RK4-20's P_Lf
+    chatters at 0 instead of dipping below, and over 60 s without noise the fan's speed is
+    2.6 % off (docs/solvers.md §5.4) while every per-sample comparison of the speeds and the
+    flows but the motoring power agrees (ratio 0.57). Flagged from sample 0 by the stability
+    bound; with the old valves (|lambda h| = 1.9) trusted. The same runs as the gradient
+    test's."""
     runs = _tuning_gradient("rk4", 20)
     _, out, first = runs["default"]
-    assert out == Outcome.UNTRUSTED_STEP and first > 0, (out, first)
+    assert out == Outcome.UNTRUSTED_STEP and first == 0, (out, first)
     assert runs["old-valves"][1] == Outcome.SOUND
 
 
@@ -342,22 +358,24 @@ def test_float32_within_0p05_K_of_float64():
 
 def test_rk4_past_its_stability_limit_is_flagged():
     """RK4 at 0.5 ms (10 sub-steps) on paper-test2, noise off, 200 s: flagged, not silently
-    wrong. With ``OLD_CHECK_VALVES`` (the claim's first configuration) it chatters on the fan's
-    load pressure from 11.4 s on, bounded (P_Lf 0.02-0.7 MPa), and only the trust check sees it
-    (ratio 150). With the bench's stiffer check valves the open valve's mode is further past
-    the limit (|lambda h| 6.2 for the fan's 3.33e-10 instead of 3.7): flagged at the same
-    sample (ratio 868, P_sys -3.1 kW, the fan at 260 rad/s), and at 4e-10 (|lambda h| 7.5) the
-    chatter grew until the fan's state left the physical bounds at 14.8 s (``OUT_OF_BOUNDS``,
-    which supersedes the flag): either outcome is the flag this test asks for."""
+    wrong. With the bench's check valves and with ``OLD_CHECK_VALVES`` the open make-up
+    valve's mode is past RK4's limit at 0.5 ms (|lambda h| 6.2 and 3.7 for the fan): flagged
+    from sample 0 by the stability bound (``Plant.stiffest_rate``). Those runs chatter on the
+    fan's load pressure from 11.4 s on (P_sys -3.1 kW with the bench's valves); the trust
+    check sees it by itself where the bound does not: with check valves of 1.4e-10 (|lambda h|
+    2.6, just inside the bound) the same step is flagged by the trust check at 164.7 s
+    (ratio 25); at 1e-10 (1.9) the run is trusted (0.014)."""
     st = _study("hydraulic", "backstepping", 200.0)
-    batch = jc.stack([st.params, jc.with_overrides(st.params, OLD_CHECK_VALVES)])
+    soft = {"pump.G_cv": 1.4e-10, "fan.G_cv": 1.4e-10}
+    batch = jc.stack([st.params, jc.with_overrides(st.params, OLD_CHECK_VALVES),
+                      jc.with_overrides(st.params, soft)])  # fmt: skip
     cfg = jc.SimConfig(noise=False, substeps=10)
     tr = jax.vmap(lambda p: jc.simulate(st.plant, st.controller, p, st.gains, st.scenario,
                                         jax.random.PRNGKey(0), cfg))(batch)  # fmt: skip
     outcome, first = np.asarray(tr.outcome), np.asarray(tr.first_bad)
-    assert outcome[0] in (Outcome.UNTRUSTED_STEP, Outcome.OUT_OF_BOUNDS), (outcome, first)
-    assert outcome[1] == Outcome.UNTRUSTED_STEP, (outcome, first)
-    assert first[0] > 0 and first[1] > 0, first
+    assert list(outcome[:2]) == [Outcome.UNTRUSTED_STEP] * 2 and list(first[:2]) == [0, 0]
+    assert outcome[2] in (Outcome.UNTRUSTED_STEP, Outcome.OUT_OF_BOUNDS) and first[2] > 0, (
+        outcome, first, np.asarray(tr.trust))
 
 
 def test_blow_up_is_flagged():
@@ -366,11 +384,37 @@ def test_blow_up_is_flagged():
     assert int(tr.outcome) in (Outcome.NONFINITE, Outcome.OUT_OF_BOUNDS)
 
 
+def test_a_stiff_solver_running_away_is_flagged(monkeypatch):
+    """A ROS2-style blow-up: an L-stable step that stays finite while a motor runs away (the
+    prototype's ROS2 took the fan to 5.6e7 rad/s at a kink and reported "finite"). Here a
+    solver that runs ROS2 and then multiplies the fan's speed by 1e3 on every sample: the
+    physical bounds (10 x the rated speeds, ``Plant.within_bounds``) flag it OUT_OF_BOUNDS
+    within a sample or two, not the 1e12 clamp."""
+    from jaxcool import _integrate
+
+    def runaway(f, t0, y0, dt, n, **kw):
+        state, quad = ros2_steps(f, t0, y0, dt, n, **kw)
+        return dataclasses.replace(state, omega_f=state.omega_f * 1.0e3), quad
+
+    monkeypatch.setitem(_integrate.SOLVERS, "runaway", runaway)
+    monkeypatch.setattr(_integrate, "PLANT_AWARE", _integrate.PLANT_AWARE | {"runaway"})
+    from jaxcool import _simulate
+
+    monkeypatch.setattr(_simulate, "SOLVERS", _integrate.SOLVERS)
+    monkeypatch.setattr(_simulate, "PLANT_AWARE", _integrate.PLANT_AWARE)
+    st = _study("hydraulic", "backstepping", 0.5)
+    tr = _sim(st, False, solver="runaway", substeps=1)
+    assert int(tr.outcome) == Outcome.OUT_OF_BOUNDS and 0 <= int(tr.first_bad) <= 2, (
+        int(tr.outcome), int(tr.first_bad))
+    assert bool(jnp.all(jnp.abs(tr.final_state.omega_f) <= 10 * st.params.omega_f_max))
+
+
 def test_sound_runs_are_trusted_and_the_check_changes_no_value():
     st = _study("hydraulic", "backstepping", 10.0)
     a = _sim(st, True)
     b = _sim(st, True, trust_check=False)
     assert int(a.outcome) == Outcome.SOUND and float(a.trust) < 1.0
+    assert bool(a.motoring_resolved) and 0.0 < float(a.trust_motoring) < 1.0
     for x, y in zip(jax.tree_util.tree_leaves((a.state, a.quad, a.acc)),
                     jax.tree_util.tree_leaves((b.state, b.quad, b.acc)), strict=True):  # fmt: skip
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

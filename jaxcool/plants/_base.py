@@ -70,6 +70,13 @@ class Flows:
         return cls(**{f: z for f in cls.__dataclass_fields__})
 
 
+#: The motoring powers max(P_L Q_L, 0): no state function's rate (a max), and their integrand
+#: switches sign within the ~0.5 ms pressure transient of a command jump, which a step that
+#: does not resolve it cannot integrate per sample. The trust check reports them apart
+#: (``Trajectory.trust_motoring``, docs/solvers.md §4); every other flow is in the verdict.
+MOTORING_FLOWS = ("mot_p", "mot_f")
+
+
 #: Radiator models (``HydraulicPlant.radiator``): the paper's eq. (2), or the bounded
 #: two-capacity-rate radiator (docs/model.md §1.5).
 RADIATORS = ("paper", "ntu")
@@ -187,6 +194,13 @@ class Plant(abc.ABC):
         default stores nothing (every flow integrated as it is)."""
         del params
         return Flows.zeros(state.dT_e)
+
+    def stiffest_rate(self, params: PlantParams) -> Any:
+        """The rate [1/s] of the stiffest linear mode the plant enters in normal operation,
+        known from the parameters alone: an explicit sub-step dt with ``rate * dt`` past the
+        solver's stability limit (``jaxcool._integrate.STABILITY_LIMIT``) is untrusted from
+        sample 0 (docs/solvers.md §4). The default knows none (0)."""
+        return jnp.zeros_like(params.C_e)
 
     def state_scale(self, params: PlantParams) -> PlantState:
         """Typical magnitude of each state component (SI), for scaling a Jacobian and the

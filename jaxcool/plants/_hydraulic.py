@@ -112,6 +112,16 @@ class HydraulicPlant(Plant):
         return self.drives(state, x_p, x_f, params, dist)
 
 
+    def stiffest_rate(self, params: PlantParams) -> Any:
+        """The load-pressure mode with the make-up check valve open, 2 beta (G_cv + C_im) /
+        V_t, of the stiffer motor [1/s]: a lower bound of that mode's rate (the valve's own
+        flow only steepens it), and the plant enters it whenever noise or a falling command
+        pulls a motor's inlet below tank (the fan: 1.25e4 1/s with the bench's check valve)."""
+        def rate(m: MotorParams) -> Any:
+            return 2.0 * m.beta * (m.G_cv + m.C_im) / m.V_t
+
+        return jnp.maximum(rate(params.pump), rate(params.fan))
+
     def stored_energy(self, state: PlantState, params: PlantParams) -> Flows:
         """Kinetic J omega^2 / 2 plus compressed-oil V_t P_L^2 / (4 beta) energy of each motor
         drive [J]: by (7)-(8), P_L Q_L = d/dt(that) + B_m omega^2 + T_L omega + C_im P_L^2.

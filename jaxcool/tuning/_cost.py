@@ -89,5 +89,7 @@ def cost_and_metrics(traj: Any, w: CostWeights) -> tuple[Any, dict[str, Any]]:
               "valve_travel_p_per_s", "valve_travel_f_per_s", "valve_activity_per_s2",
               "target_excess"):  # fmt: skip
         aux[k] = m[k]
-    aux["finite"] = jnp.asarray(traj.sound)  # sound: finite and within the physical bounds
+    aux["finite"] = jnp.asarray(traj.sound)  # sound: finite, within the physical bounds, trusted
+    if w.power_metric == "p_motoring":  # a cost on it needs it resolved (docs/solvers.md §4)
+        aux["finite"] = aux["finite"] & traj.motoring_resolved
     return sum(t[k] for k in TERMS), aux
