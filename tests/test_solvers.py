@@ -409,6 +409,22 @@ def test_a_stiff_solver_running_away_is_flagged(monkeypatch):
     assert bool(jnp.all(jnp.abs(tr.final_state.omega_f) <= 10 * st.params.omega_f_max))
 
 
+def test_a_cost_on_the_motoring_power_refuses_a_run_that_did_not_resolve_it():
+    """The verdict leaves the motoring power out (docs/solvers.md §4); the tuner's cost
+    refuses a run whose motoring power is unresolved only when it weighs that power."""
+    from jaxcool.tuning import CostWeights, cost_and_metrics
+
+    st = _study("hydraulic", "backstepping", 0.2)
+    tr = _sim(st, True)
+    assert bool(tr.sound) and bool(tr.motoring_resolved)
+    bad = dataclasses.replace(tr, trust_motoring=jnp.asarray(2.0, jnp.asarray(tr.trust).dtype))
+    assert bool(bad.sound) and not bool(jc.status(bad)["motoring_resolved"])
+    for metric in ("p_sys", "p_supply", "p_motoring"):
+        w = CostWeights(power_metric=metric)
+        assert bool(cost_and_metrics(tr, w)[1]["finite"])
+        assert bool(cost_and_metrics(bad, w)[1]["finite"]) == (metric != "p_motoring"), metric
+
+
 def test_sound_runs_are_trusted_and_the_check_changes_no_value():
     st = _study("hydraulic", "backstepping", 10.0)
     a = _sim(st, True)
