@@ -114,7 +114,7 @@ class Trajectory:
     outcome: Any  # an ``Outcome`` code (int32)
     first_bad: Any  # first control sample whose step was not sound, -1 if none
     T_ref: Any  # offset of the temperature states [K]
-    trust: Any  # largest trust-check disagreement of the run (<= 1 trusted; 0 if unchecked)
+    trust: Any  # largest trust-check disagreement of the verdict's states and flows (<= 1 trusted)
     #: the same for the motoring powers, which the verdict leaves out (docs/solvers.md §4):
     #: ``p_motoring_W`` is resolved where it is <= 1
     trust_motoring: Any
