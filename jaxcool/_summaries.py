@@ -32,8 +32,9 @@ def verdict(status: dict[str, Any], saturation_fraction: float, control_dt: floa
             at = f" from control sample {first}"
             at += f" (t = {first * control_dt:g} s)" if control_dt else ""
         if code == Outcome.UNTRUSTED_STEP:  # not frozen: the values are the integrator's own
-            return (f"UNTRUSTED (the integrator disagreed with a finer step{at}; use more "
-                    "--substeps or the plant's default solver)"), False
+            return (f"UNTRUSTED (the integrator's step is past its stability limit or disagreed "
+                    f"with a finer step{at}; use more --substeps or the plant's default solver)"
+                    ), False  # fmt: skip
         what = {Outcome.NONFINITE: "a step went non-finite",
                 Outcome.OUT_OF_BOUNDS: "the state left its physical bounds"}.get(
                     code, f"outcome {Outcome(code).name}" if code in set(Outcome) else f"outcome {code}")  # fmt: skip
