@@ -356,6 +356,25 @@ def test_float32_within_0p05_K_of_float64():
     assert float(np.max(np.abs(np.asarray(t32.T_e, float) - np.asarray(t64.T_e)))) < 0.05
 
 
+def test_stability_bound_of_the_open_make_up_valve():
+    """``Plant.stiffest_rate``: the fan's open make-up valve, 2 beta (G_cv + C_im) / V_t =
+    1.25e4 1/s with the bench's check valve, inside RK4's limit at the default 0.125 ms even
+    at beta + 20 % (the sweep's range: |lambda h| 1.56, 1.87), past it at 0.25 ms (3.1); with
+    ``OLD_CHECK_VALVES`` inside it at 0.25 ms (1.9); the paper plant has no such mode."""
+    from jaxcool._integrate import STABILITY_LIMIT
+
+    limit, p = STABILITY_LIMIT["rk4"], jc.bench()
+    plant = jc.get_plant("hydraulic")
+    rate = float(plant.stiffest_rate(p))
+    assert 1.2e4 < rate < 1.3e4, rate
+    hot = jc.with_overrides(p, {"fan.beta": 1.2 * float(p.fan.beta),
+                                "pump.beta": 1.2 * float(p.pump.beta)})  # fmt: skip
+    assert float(plant.stiffest_rate(hot)) * 1.25e-4 < limit < rate * 2.5e-4
+    assert float(plant.stiffest_rate(jc.with_overrides(p, OLD_CHECK_VALVES))) * 2.5e-4 < limit
+    assert float(jc.get_plant("hydraulic+valves").stiffest_rate(p)) == rate
+    assert float(jc.get_plant("paper").stiffest_rate(p)) == 0.0
+
+
 def test_rk4_past_its_stability_limit_is_flagged():
     """RK4 at 0.5 ms (10 sub-steps) on paper-test2, noise off, 200 s: flagged, not silently
     wrong. With the bench's check valves and with ``OLD_CHECK_VALVES`` the open make-up
