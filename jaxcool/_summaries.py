@@ -32,15 +32,18 @@ def verdict(status: dict[str, Any], saturation_fraction: float, control_dt: floa
             at = f" from control sample {first}"
             at += f" (t = {first * control_dt:g} s)" if control_dt else ""
         if code == Outcome.UNTRUSTED_STEP:  # not frozen: the values are the integrator's own
-            return (f"UNTRUSTED (the integrator disagreed with a finer step{at}; use more "
-                    "--substeps or the plant's default solver)"), False
+            return (f"UNTRUSTED (the integrator's step is past its stability limit or disagreed "
+                    f"with a finer step{at}; use more --substeps or the plant's default solver)"
+                    ), False  # fmt: skip
         what = {Outcome.NONFINITE: "a step went non-finite",
                 Outcome.OUT_OF_BOUNDS: "the state left its physical bounds"}.get(
                     code, f"outcome {Outcome(code).name}" if code in set(Outcome) else f"outcome {code}")  # fmt: skip
         return f"FAILED ({what}{at}; the metrics describe a frozen run)", False
+    note = ("" if status.get("motoring_resolved", True) else
+            " (p_motoring_W unresolved by this step: use the plant's default solver for it)")
     if saturation_fraction >= SATURATED_FRACTION:
-        return f"sound but saturated {100 * saturation_fraction:.0f} % of samples", True
-    return "sound", True
+        return f"sound but saturated {100 * saturation_fraction:.0f} % of samples{note}", True
+    return "sound" + note, True
 
 
 def simulate_lines(title: str, m: dict[str, Any], st: dict[str, Any], duration: float,
