@@ -21,12 +21,14 @@ from jaxcool.tuning import (
     Data,
     Problem,
     build,
+    cost_function,
     initial_state,
     iterate,
     new_record,
     objective,
     parse_config,
     run_tune,
+    value_and_grad,
 )
 
 
@@ -122,24 +124,29 @@ def _cfg(tmp_path, **over):
     return parse_config(data)
 
 
-def test_resume_equals_uninterrupted_run(tmp_path):
-    cfg = _cfg(tmp_path)
+def _resume_matches(cfg, tmp_path, stop):
+    """Run ``cfg`` uninterrupted into a/, and stopped after ``stop`` steps then resumed into
+    b/: the same gains (to 1e-12) and the same history but for the wall times. Returns the
+    uninterrupted run's summary."""
     full = run_tune(cfg, tmp_path / "a", progress=False, plots=False)
-    stopped = run_tune(cfg, tmp_path / "b", progress=False, plots=False, stop_after=2)
-    assert stopped == {"stopped_at": 2}
+    stopped = run_tune(cfg, tmp_path / "b", progress=False, plots=False, stop_after=stop)
+    assert stopped == {"stopped_at": stop}
     resumed = run_tune(cfg, tmp_path / "b", resume=True, progress=False, plots=False)
     for r0, r1 in zip(full["runs"], resumed["runs"], strict=True):
         for k in r0["gains"]:
             assert r1["gains"][k] == pytest.approx(r0["gains"][k], rel=1e-12, abs=0)
-    h0 = (tmp_path / "a" / "history.csv").read_text().splitlines()
-    h1 = (tmp_path / "b" / "history.csv").read_text().splitlines()
-    col = h0[0].split(",").index("wall_s")
+    h0 = list(csv.DictReader(open(tmp_path / "a" / "history.csv")))
+    h1 = list(csv.DictReader(open(tmp_path / "b" / "history.csv")))
+    assert len(h0) == len(h1)
+    for r0, r1 in zip(h0, h1, strict=True):
+        r0.pop("wall_s"), r1.pop("wall_s")
+        assert r0 == r1
+    return full
 
-    def strip(line):  # drop wall_s
-        cells = line.split(",")
-        return cells[:col] + cells[col + 1:]
 
-    assert [strip(x) for x in h0] == [strip(x) for x in h1]
+def test_resume_equals_uninterrupted_run(tmp_path):
+    cfg = _cfg(tmp_path)
+    full = _resume_matches(cfg, tmp_path, 2)
     # the tuned gains are better than the initial ones on the tuning cost
     assert full["J"] < full["J_initial"]
     # a checkpoint from another config is refused with the differing field named
@@ -148,16 +155,20 @@ def test_resume_equals_uninterrupted_run(tmp_path):
         run_tune(other, tmp_path / "b", resume=True, progress=False, plots=False)
 
 
+def _infinite_proposal(setup):
+    """The initial state as if step 1 had proposed infinite gains (step 0's bad initial gains
+    are an error)."""
+    state = initial_state(setup)
+    return dataclasses.replace(state, theta=state.theta + jnp.inf, prev_theta=state.theta,
+                               iteration=jnp.asarray(1, jnp.int32))
+
+
 def test_non_finite_step_is_rejected_and_backtracked():
     """A step whose cost or trajectory is not finite is never applied: the run returns to its
     last good gains with half the step. (The valve clips keep even absurd finite gains finite,
     so infinite gains stand in for a step that went wrong.)"""
-    cfg = _cfg(None)
-    setup = build(cfg)
-    state = initial_state(setup)
-    # as if step 1 had proposed infinite gains (step 0's bad initial gains are an error)
-    state = dataclasses.replace(state, theta=state.theta + jnp.inf, prev_theta=state.theta,
-                                iteration=jnp.asarray(1, jnp.int32))
+    setup = build(_cfg(None))
+    state = _infinite_proposal(setup)
     rec = new_record(setup)
     msgs = []
     state = iterate(setup, state, rec, 2, on_step=lambda s, rows, m: msgs.extend(m) or False)
@@ -178,6 +189,68 @@ def test_non_finite_step_is_rejected_and_backtracked():
 def test_config_errors_name_the_field(tmp_path, over, match):
     with pytest.raises(ConfigError, match=match):
         _cfg(tmp_path, **over)
+
+
+def _lbfgs_cfg(**options):
+    data = tomllib.loads(PID_TOML)
+    data["run"]["iterations"] = 3
+    data["optimizer"] = {"name": "lbfgs", **({"options": options} if options else {})}
+    return parse_config(data)
+
+
+def test_lbfgs_decreases_the_cost_and_resumes_identically(tmp_path):
+    """L-BFGS with its zoom line search, two starts as one vmapped batch: the tuned cost is
+    below the initial one on the fixed evaluation key, every accepted step's line-search step
+    length is recorded, and a run stopped after 1 step and resumed ends on the same gains
+    and history as an uninterrupted one (the line search's state is in the checkpoint)."""
+    cfg = _lbfgs_cfg(max_linesearch_steps=4)
+    full = _resume_matches(cfg, tmp_path, 1)
+    assert full["J"] < full["J_initial"]
+    for run in full["runs"]:
+        assert run["J"] < run["J_initial"]
+    rows = list(csv.DictReader(open(tmp_path / "a" / "history.csv")))
+    assert all(float(r["lr"]) > 0 for r in rows if r["accepted"] == "True")
+
+
+def test_lbfgs_cost_function_gradient_is_the_tuners_gradient():
+    """The cost function the line search differentiates (a custom VJP carrying the forward
+    sensitivities) has the gradient of ``value_and_grad`` in both modes."""
+    setup = build(_lbfgs_cfg())
+    key = jax.random.PRNGKey(5)
+    th = setup.theta0[1]
+    w = jax.tree_util.tree_map(lambda x: x[1], setup.weights)
+    J_ref, _, g_ref = value_and_grad(setup.problem, "reverse")(th, w, key, setup.data)
+    for mode in ("forward", "reverse"):
+        J, g = jax.jit(jax.value_and_grad(cost_function(setup.problem, mode, w, key,
+                                                        setup.data)))(th)
+        np.testing.assert_allclose(float(J), float(J_ref), rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(g), np.asarray(g_ref), rtol=1e-8)
+
+
+def test_lbfgs_non_finite_step_is_rejected_and_backtracked():
+    """The guard works for L-BFGS as for Adam: an infinite proposal is not applied, the run
+    goes back to its previous gains and optimiser state with half the step."""
+    setup = build(_lbfgs_cfg())
+    rec = new_record(setup)
+    state = iterate(setup, _infinite_proposal(setup), rec, 2)
+    assert not any(r["accepted"] for r in rec["history"])
+    np.testing.assert_array_equal(np.asarray(state.theta), np.asarray(setup.theta0))
+    np.testing.assert_array_equal(np.asarray(state.scale), 0.5)
+
+
+@pytest.mark.parametrize("optimizer,match", [
+    ({"clip_norm": 1.0}, "optimizer.clip_norm"),
+    ({"options": {"memory_sise": 5}}, "optimizer.options: unknown field"),
+    ({"options": {"memory_size": 0}}, "optimizer.options.memory_size"),
+    ({"options": {"max_linesearch_steps": 2.5}}, "optimizer.options.max_linesearch_steps"),
+    ({"options": {"max_learning_rate": -1.0}}, "optimizer.options.max_learning_rate"),
+    ({"learning_rate": 0.0}, "optimizer.learning_rate"),
+])
+def test_lbfgs_config_errors_name_the_field(optimizer, match):
+    data = tomllib.loads(PID_TOML)
+    data["optimizer"] = {"name": "lbfgs", **optimizer}
+    with pytest.raises(ConfigError, match=match):
+        parse_config(data)
 
 
 def test_zero_gain_cannot_be_tuned_in_log_space(tmp_path):
@@ -294,6 +367,41 @@ def test_objective_is_weighted_mean_over_scenarios_and_keys():
     keys = jax.random.split(key, 2)
     per = {s.name: np.mean([direct(s, k) for k in keys]) for s in (a, b)}
     assert both == pytest.approx(0.75 * per["paper-test2"] + 0.25 * per["paper-fig3"], rel=1e-12)
+
+
+def test_average_over_is_the_mean_over_parameter_sets_and_keys():
+    """``cost.average_over`` with two sensor lags and two noise keys: J is the mean of the
+    plain objective on each lagged plant (the same two keys for both), and the lag matters
+    (the two costs differ), so the average is not one set's cost in disguise."""
+    data = tomllib.loads(PID_TOML)
+    data["cost"] = {"average_over": {"sensor.tau_T": [1.0, 5.0]}}
+    setup = build(parse_config(data))
+    assert setup.data.variants.sensor.tau_T.shape == (2,)
+    th, key = setup.theta0[0], jax.random.PRNGKey(2)
+    w = jax.tree_util.tree_map(lambda x: x[0], setup.weights)
+    J_avg = float(objective(setup.problem, th, w, key, setup.data)[0])
+    per = []
+    for tau in (1.0, 5.0):
+        p = jc.with_overrides(setup.data.params, {"sensor.tau_T": tau})
+        d = dataclasses.replace(setup.data, params=p, variants=None)
+        per.append(float(objective(setup.problem, th, w, key, d)[0]))
+    assert abs(per[0] - per[1]) > 1e-3 * abs(per[0])
+    assert J_avg == pytest.approx(np.mean(per), rel=1e-10)
+
+
+@pytest.mark.parametrize("average_over,match", [
+    ({"sensor.tau_X": [1.0]}, "cost.average_over: unknown parameter 'sensor.tau_X'"),
+    ({"sensor.tau_T": []}, "cost.average_over.sensor.tau_T"),
+    ({"sensor.tau_T": [1.0, "a"]}, r"cost.average_over.sensor.tau_T\[1\]"),
+    ({"sensor.tau_T": [-1.0]}, "sensor.tau_T"),
+    ({"sensor.tau_T": list(range(1, 9)), "fan.w": [1e-3 * i for i in range(1, 10)]},
+     "72 parameter sets"),
+])
+def test_average_over_errors_name_the_field(average_over, match):
+    data = tomllib.loads(PID_TOML)
+    data["cost"] = {"average_over": average_over}
+    with pytest.raises(ConfigError, match=match):
+        build(parse_config(data))
 
 
 @pytest.mark.parametrize("mode", ["forward", "reverse"])

@@ -12,12 +12,14 @@ from ._driver import finish as finish
 from ._driver import run_robust as run_robust
 from ._driver import run_tune as run_tune
 from ._optimize import OptimizerSpec as OptimizerSpec
+from ._optimize import evaluate as evaluate
 from ._optimize import make_optimizer as make_optimizer
 from ._pareto import ParetoConfig as ParetoConfig
 from ._pareto import load_pareto_config as load_pareto_config
 from ._pareto import run_pareto as run_pareto
 from ._problem import Data as Data
 from ._problem import Problem as Problem
+from ._problem import cost_function as cost_function
 from ._problem import objective as objective
 from ._problem import value_and_grad as value_and_grad
 from ._robust import RobustSpec as RobustSpec

@@ -6,14 +6,17 @@ A config (see ``tuning/*.toml``)::
     [[scenario]]     name (or a .toml path), weight, optional duration / settle overrides
     [cost]           rms, peak, peak_tau_K, power (lambda), power_metric, P_ref_W, e_ref_K
                      (a number, or "initial": the start's value), valve,
-                     valve_rate_ref_per_s, excess, saturation, guard
-    [noise]          enabled, keys (noise realisations averaged per step), sigma
+                     valve_rate_ref_per_s, excess, saturation, guard, average_over
+                     ({"dotted.parameter" = [values]}: J is the mean over every combination)
+    [noise]          enabled, keys (noise realisations averaged per step), sigma, resample
+                     (false: the same keys at every step, a fixed sample of the noise)
     [gains]          tune (names), initial (overrides of the controller's defaults),
                      starts (extra initial points: [[gains.starts]] tables of gain values),
                      bounds (name = [lo, hi]: a scaled-sigmoid parametrisation),
                      engine_dT_max_K (the T_e - T_r limit behind omega_po's lower bound)
-    [optimizer]      name (any optax optimiser), learning_rate, schedule, clip_norm,
-                     options (keyword arguments of the optax optimiser)
+    [optimizer]      name (any optax optimiser, or "lbfgs": L-BFGS with a zoom line search),
+                     learning_rate, schedule, clip_norm, options (keyword arguments of the
+                     optax optimiser; for lbfgs, those of ``LBFGS_OPTIONS``)
     [sim]            substeps (0: the plant's default), save_every, control_dt, and any
                      other ``SimConfig`` field but the noise and peak settings above
     [pareto]         lambdas (for ``jaxcool pareto``)
@@ -31,15 +34,22 @@ from typing import Any
 
 import optax
 
+from .._params import flatten_dict
 from .._scenario import SCENARIOS
 from .._simulate import SimConfig
-from .._validate import ConfigError, Table, check_keys, where
+from .._validate import ConfigError, Table, check_keys, check_number, where
 from ..controllers import CONTROLLERS
 from ..io.files import read_toml
 from ..plants import PLANTS
 from ._cost import POWER_METRICS
 
 GRADIENT_MODES = ("auto", "forward", "reverse")
+#: Optimisers whose update runs a line search on the cost (``optimizer.name``).
+LINE_SEARCH = ("lbfgs",)
+#: ``optimizer.options`` of L-BFGS and their defaults: the memory, and the zoom line search's
+#: most steps and largest step length (0: no cap).
+LBFGS_OPTIONS = {"memory_size": 10, "max_linesearch_steps": 16, "max_learning_rate": 0.0,
+                 "scale_init_precond": True}  # fmt: skip
 SCHEDULES = ("constant", "cosine", "exponential", "warmup_cosine")
 
 
@@ -64,9 +74,12 @@ class TuneConfig:
     checkpoint_every: int = 5
     gradient: str = "auto"
     cost: dict[str, Any] = dataclasses.field(default_factory=dict)
+    # dotted plant-parameter path -> its values; J averages over their Cartesian product
+    average_over: dict[str, tuple[float, ...]] = dataclasses.field(default_factory=dict)
     peak_tau_K: float = 0.05
     noise: bool = True
     noise_keys: int = 1
+    noise_resample: bool = True  # False: every step uses the seed's keys (a fixed sample)
     noise_sigma: float | None = None
     tune: tuple[str, ...] = ()
     initial: dict[str, float] = dataclasses.field(default_factory=dict)
@@ -74,7 +87,7 @@ class TuneConfig:
     bounds: dict[str, tuple[float, float]] = dataclasses.field(default_factory=dict)
     engine_dT_max_K: float = 8.0
     optimizer: str = "adam"
-    learning_rate: float = 0.1
+    learning_rate: float | None = 0.1  # None: the line search picks the step (lbfgs)
     schedule: str = "constant"
     clip_norm: float | None = 1.0
     optimizer_options: dict[str, Any] = dataclasses.field(default_factory=dict)
@@ -88,12 +101,17 @@ class TuneConfig:
             "run": {"plant": self.plant, "controller": self.controller, "params": self.params,
                     "seed": self.seed, "iterations": self.iterations,
                     "checkpoint_every": self.checkpoint_every, "gradient": self.gradient},
-            "cost": {**self.cost, "peak_tau_K": self.peak_tau_K},
-            "noise": {"enabled": self.noise, "keys": self.noise_keys},
+            "cost": {**self.cost, "peak_tau_K": self.peak_tau_K,
+                     **({"average_over": {k: list(v) for k, v in self.average_over.items()}}
+                        if self.average_over else {})},
+            "noise": {"enabled": self.noise, "keys": self.noise_keys,
+                      "resample": self.noise_resample},
             "gains": {"tune": list(self.tune), "initial": dict(self.initial),
                       "bounds": {k: list(v) for k, v in self.bounds.items()},
                       "engine_dT_max_K": self.engine_dT_max_K},
-            "optimizer": {"name": self.optimizer, "learning_rate": self.learning_rate,
+            "optimizer": {"name": self.optimizer,
+                          **({} if self.learning_rate is None
+                             else {"learning_rate": self.learning_rate}),
                           "schedule": self.schedule,
                           "clip_norm": 0.0 if self.clip_norm is None else self.clip_norm,
                           "options": dict(self.optimizer_options)},
@@ -129,13 +147,68 @@ SIM_DEFAULTS = {"save_every": 20, "control_dt": 5.0e-3, "substeps": 0}
 _SIM_ELSEWHERE = ("noise", "noise_sigma", "soft_peak_tau")
 _ALLOWED = {
     "run": ("plant", "controller", "params", "seed", "iterations", "checkpoint_every", "gradient"),
-    "cost": (*COST_DEFAULTS, "peak_tau_K", "power_metric"),
-    "noise": ("enabled", "keys", "sigma"),
+    "cost": (*COST_DEFAULTS, "peak_tau_K", "power_metric", "average_over"),
+    "noise": ("enabled", "keys", "sigma", "resample"),
     "gains": ("tune", "initial", "starts", "bounds", "engine_dT_max_K"),
     "optimizer": ("name", "learning_rate", "schedule", "clip_norm", "options"),
     "pareto": ("lambdas",),
     "scenario": ("name", "weight", "duration", "settle"),
 }
+
+
+#: Most parameter sets ``cost.average_over`` may make (each costs a simulation per evaluation).
+MAX_PARAMETER_SETS = 64
+
+
+def _average_over(cost: Table) -> dict[str, tuple[float, ...]]:
+    """``cost.average_over``: a table of plant-parameter paths (``"sensor.tau_T" = [..]`` or
+    nested tables) to non-empty lists of numbers; their product at most
+    ``MAX_PARAMETER_SETS`` sets. The paths and values are checked against the plant
+    parameters by ``_run.parameter_sets``."""
+    tab = cost.table("average_over")
+    flat = flatten_dict(tab.data)
+    path = where(cost.source, f"{tab.path}")
+    out = {}
+    n = 1
+    for k, v in flat.items():
+        if not isinstance(v, list) or not v:
+            raise ConfigError(f"{path}.{k} = {v!r}: must be a non-empty list of numbers (the "
+                              "values of that plant parameter to average the cost over)")  # fmt: skip
+        vals = []
+        for i, x in enumerate(v):
+            vals.append(float(check_number(f"{path}.{k}[{i}]", x, error=ConfigError)))
+        if len(set(vals)) != len(vals):
+            raise ConfigError(f"{path}.{k} = {v!r}: repeats a value")
+        out[k] = tuple(vals)
+        n *= len(vals)
+    if n > MAX_PARAMETER_SETS:
+        raise ConfigError(f"{path}: {n} parameter sets (the product of the list lengths "
+                          f"{' x '.join(str(len(v)) for v in out.values())}); at most "
+                          f"{MAX_PARAMETER_SETS}: each costs one simulation per scenario, "
+                          "noise key and step")  # fmt: skip
+    return out
+
+
+def _line_search_optimizer(opt: Table, kw: dict[str, Any]) -> None:
+    """L-BFGS's [optimizer] fields into ``kw``: no learning rate by default (the line search
+    picks the step; one given scales the direction first), no gradient clipping (it would
+    make the direction disagree with the cost the line search measures), and the options of
+    ``LBFGS_OPTIONS`` only."""
+    kw["learning_rate"] = opt.number("learning_rate", None, lo=0.0, hi=10.0, lo_open=True)
+    clip = opt.number("clip_norm", 0.0, lo=0.0)
+    if clip > 0:
+        raise opt.fail("clip_norm", f" = {clip:g}: must be 0 (off) with name = "
+                                    f"\"{kw['optimizer']}\": its line search sets the step "
+                                    "length; cap it with options.max_learning_rate")  # fmt: skip
+    kw["clip_norm"] = None
+    o = opt.table("options", tuple(LBFGS_OPTIONS))
+    kw["optimizer_options"] = {
+        "memory_size": o.number("memory_size", 10, lo=1, hi=1000, integer=True),
+        "max_linesearch_steps": o.number("max_linesearch_steps", 16, lo=1, hi=1000,
+                                         integer=True),
+        "max_learning_rate": o.number("max_learning_rate", 0.0, lo=0.0),
+        "scale_init_precond": o.boolean("scale_init_precond", True),
+    }  # fmt: skip
 
 
 def _sim_fields() -> tuple[str, ...]:
@@ -197,10 +270,12 @@ def parse_config(data: dict[str, Any], source: str = "") -> TuneConfig:
         raise ConfigError(f"{where(source, 'cost')}: {', '.join(SMOOTH_WEIGHTS)} are all 0; "
                           "nothing to minimise")  # fmt: skip
     kw["peak_tau_K"] = cost.number("peak_tau_K", 0.05, lo=0.0, lo_open=True)
+    kw["average_over"] = _average_over(cost)
 
     noise = top.table("noise", _ALLOWED["noise"])
     kw["noise"] = noise.boolean("enabled", True)
     kw["noise_keys"] = noise.number("keys", 1, lo=1, hi=64, integer=True)
+    kw["noise_resample"] = noise.boolean("resample", True)
     kw["noise_sigma"] = noise.number("sigma", None, lo=0.0)
 
     ctrl_cls = CONTROLLERS[kw["controller"]]
@@ -253,11 +328,14 @@ def parse_config(data: dict[str, Any], source: str = "") -> TuneConfig:
         raise opt.fail("name", f" = {name!r}: is not an optax optimiser taking a learning_rate (e.g. adam, adamw, sgd, "
                                "lion, rmsprop, adabelief)")  # fmt: skip
     kw["optimizer"] = name
-    kw["learning_rate"] = opt.number("learning_rate", 0.1, lo=0.0, hi=10.0, lo_open=True)
     kw["schedule"] = opt.choice("schedule", SCHEDULES, "constant")
-    clip = opt.number("clip_norm", 1.0, lo=0.0)
-    kw["clip_norm"] = clip if clip > 0 else None
-    kw["optimizer_options"] = dict(opt.table("options").data)
+    if name in LINE_SEARCH:
+        _line_search_optimizer(opt, kw)
+    else:
+        kw["learning_rate"] = opt.number("learning_rate", 0.1, lo=0.0, hi=10.0, lo_open=True)
+        clip = opt.number("clip_norm", 1.0, lo=0.0)
+        kw["clip_norm"] = clip if clip > 0 else None
+        kw["optimizer_options"] = dict(opt.table("options").data)
 
     sim = top.table("sim", _sim_fields())
     kw["sim"] = {**SIM_DEFAULTS, **sim.data}

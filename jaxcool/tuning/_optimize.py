@@ -1,11 +1,16 @@
 """The optimiser and its jitted step, for a batch of runs (starts x lambdas) tuned together.
 
-One step, for every run r at once (vmapped): J, dJ/dtheta at theta_r with this iteration's noise
-keys; gradient clipping and the optax update; and a guard. A run whose cost, gradient or
-trajectory is not finite does not take the step: it goes back to its previous gains and
-optimiser state and halves its step scale (a backtrack), and the host prints a message. The
-iteration's keys are ``fold_in(seed_key, iteration)``, so the PRNG state is the iteration count:
-a run resumed from a checkpoint draws the same noise as an uninterrupted one.
+One step, for every run r at once (vmapped): J, dJ/dtheta at theta_r with this iteration's
+noise keys (``noise.resample = false``: the seed's keys at every step, so the optimiser sees
+one fixed, deterministic sample of the noise); gradient clipping and the optax update; and a
+guard. A line-search optimiser (``LINE_SEARCH``: L-BFGS with optax's zoom line search) also
+gets the cost function itself, with the step's noise keys fixed inside it
+(``_problem.cost_function``): every point the line search tries is compared on the same noise
+(common random numbers). A run whose cost, gradient or trajectory is not finite does not take
+the step: it goes back to its previous gains and optimiser state and halves its step scale (a
+backtrack), and the host prints a message. The iteration's keys are
+``fold_in(seed_key, iteration)``, so the PRNG state is the iteration count: a run resumed from
+a checkpoint draws the same noise as an uninterrupted one.
 """
 
 from __future__ import annotations
@@ -20,8 +25,8 @@ import numpy as np
 import optax
 
 from .._pytree import pytree_dataclass
-from ._config import TuneConfig
-from ._problem import Data, Problem, objective, value_and_grad
+from ._config import LBFGS_OPTIONS, LINE_SEARCH, TuneConfig
+from ._problem import Data, Problem, cost_function, objective, value_and_grad
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,7 +34,7 @@ class OptimizerSpec:
     """The optimiser settings of a config, hashable (one compiled step per distinct spec)."""
 
     name: str
-    learning_rate: float
+    learning_rate: float | None  # None: the line search alone picks the step (L-BFGS)
     schedule: str
     iterations: int  # 0 for a constant schedule, which does not depend on it
     clip_norm: float | None
@@ -44,8 +49,11 @@ class OptimizerSpec:
 
 
 def make_schedule(spec: OptimizerSpec) -> Any:
-    """The learning-rate schedule of ``spec`` (a function of the update count)."""
+    """The learning-rate schedule of ``spec`` (a function of the update count); None when the
+    line search alone sets the step."""
     lr, n = spec.learning_rate, spec.iterations
+    if lr is None:
+        return None
     if spec.schedule == "constant":
         return optax.constant_schedule(lr)
     if spec.schedule == "cosine":
@@ -57,7 +65,19 @@ def make_schedule(spec: OptimizerSpec) -> Any:
 
 
 def make_optimizer(spec: OptimizerSpec) -> optax.GradientTransformation:
-    """``clip_by_global_norm`` (if set) then ``optax.<name>(schedule, **options)``."""
+    """``clip_by_global_norm`` (if set) then ``optax.<name>(schedule, **options)``; for
+    ``lbfgs``, ``optax.lbfgs`` with ``optax.scale_by_zoom_linesearch`` (``LBFGS_OPTIONS``;
+    ``max_learning_rate = 0``: no cap on the line search's step)."""
+    if spec.name in LINE_SEARCH:
+        o = {**LBFGS_OPTIONS, **dict(spec.options)}
+        ls = optax.scale_by_zoom_linesearch(
+            max_linesearch_steps=int(o["max_linesearch_steps"]),
+            max_learning_rate=float(o["max_learning_rate"]) or None)  # fmt: skip
+        opt = optax.lbfgs(learning_rate=make_schedule(spec), memory_size=int(o["memory_size"]),
+                          scale_init_precond=bool(o["scale_init_precond"]), linesearch=ls)  # fmt: skip
+        if spec.clip_norm is not None:
+            return optax.chain(optax.clip_by_global_norm(spec.clip_norm), opt)
+        return opt
     try:
         opt = getattr(optax, spec.name)(learning_rate=make_schedule(spec), **dict(spec.options))
     except TypeError as e:
@@ -87,17 +107,32 @@ def init_state(opt: optax.GradientTransformation, theta0: Any) -> TuneState:
                      iteration=jnp.asarray(0, jnp.int32))  # fmt: skip
 
 
-def make_step(problem: Problem, opt: optax.GradientTransformation, mode: str) -> Any:
-    """``step(state, weights, seed_key, data) -> (state, info)``, jitted."""
+def make_step(problem: Problem, opt: optax.GradientTransformation, mode: str,
+              line_search: bool = False) -> Any:  # fmt: skip
+    """``step(state, weights, seed_key, data) -> (state, info)``, jitted. ``line_search``:
+    ``opt`` needs the value and the cost function (``value_fn``) at each update; ``info``
+    then holds the step length it chose (``lr``)."""
     vg = value_and_grad(problem, mode)
 
     @jax.jit
     def step(state: TuneState, weights: Any, seed_key: Any, data: Data) -> tuple[TuneState, dict]:
-        key = jax.random.fold_in(seed_key, state.iteration)
+        key = jax.random.fold_in(seed_key, state.iteration) if problem.resample else seed_key
         J, aux, g = jax.vmap(vg, in_axes=(0, 0, None, None))(state.theta, weights, key, data)
         ok = jnp.isfinite(J) & jnp.all(jnp.isfinite(g), axis=-1) & aux["finite"]
         g_safe = jnp.where(ok[:, None], g, 0.0)
-        updates, new_opt = jax.vmap(opt.update)(g_safe, state.opt_state, state.theta)
+        info = {}
+        if line_search:
+            # a rejected run gets a zero direction: its update is discarded below anyway
+
+            def update(g_r: Any, s_r: Any, th_r: Any, J_r: Any, w_r: Any) -> Any:
+                return opt.update(g_r, s_r, th_r, value=J_r, grad=g_r,
+                                  value_fn=cost_function(problem, mode, w_r, key, data))  # fmt: skip
+
+            updates, new_opt = jax.vmap(update)(g_safe, state.opt_state, state.theta,
+                                                jnp.where(ok, J, 0.0), weights)  # fmt: skip
+            info["lr"] = optax.tree.get(new_opt, "learning_rate")
+        else:
+            updates, new_opt = jax.vmap(opt.update)(g_safe, state.opt_state, state.theta)
         cand = state.theta + state.scale[:, None] * updates
 
         def pick(a: Any, b: Any) -> Any:
@@ -111,8 +146,8 @@ def make_step(problem: Problem, opt: optax.GradientTransformation, mode: str) ->
             scale=jnp.where(ok, state.scale, 0.5 * state.scale),
             iteration=state.iteration + 1,
         )  # fmt: skip
-        info = {"J": J, "aux": aux, "grad": g, "grad_norm": jnp.linalg.norm(g, axis=-1),
-                "ok": ok, "theta": state.theta}  # fmt: skip
+        info.update({"J": J, "aux": aux, "grad": g, "grad_norm": jnp.linalg.norm(g, axis=-1),
+                     "ok": ok, "theta": state.theta})  # fmt: skip
         return new, info
 
     return step

@@ -31,7 +31,7 @@ from .._pytree import pytree_dataclass
 from .._simulate import SimConfig, simulate
 from ..setup import scenario_params
 from ._cost import CostWeights, cost_and_metrics
-from ._robust import robust_objective
+from ._robust import average_objective, robust_objective
 
 #: Most tuned gains for which ``auto`` uses forward mode.
 FORWARD_MAX_GAINS = 16
@@ -46,6 +46,8 @@ class Data:
     scenario_weights: Any  # [n_scenarios], normalised to sum to 1
     base_gains: Any  # the controller's gain pytree (untuned gains are taken from here)
     bounds: Any = None  # {name: (lo, hi)} of the bounded tuned parameters (``Problem.bounded``)
+    # PlantParams stacked over V parameter sets (``cost.average_over``): J averages over them
+    variants: Any = None
 
 
 def bounded_value(z: Any, lo: Any, hi: Any) -> Any:
@@ -67,6 +69,7 @@ class Problem:
     sim: SimConfig
     tune: tuple[str, ...]  # names of the tuned gains, the order of theta
     noise_keys: int = 1
+    resample: bool = True  # False: every step uses the seed key's noise (``_optimize``)
     robust: Any = None  # a ``RobustSpec``: J becomes a risk measure over a Monte Carlo batch
     bounded: tuple[str, ...] = ()  # tuned names mapped by a scaled sigmoid (``Data.bounds``)
 
@@ -105,10 +108,13 @@ def objective(problem: Problem, theta: Any, weights: CostWeights, key: Any, data
     """J(theta): the weighted mean over scenarios of the cost averaged over ``noise_keys``
     noise realisations (the same keys for every scenario). ``aux``: ``"scenarios"``, a tuple
     with each scenario's metrics (mean over keys; ``data.scenarios``' order), and
-    ``"finite"`` (all runs stayed finite)."""
+    ``"finite"`` (all runs stayed finite). With ``data.variants`` (``cost.average_over``)
+    the mean is over every (parameter set, key) pair (``average_objective``)."""
     gains = problem.gains(theta, data.base_gains, data.bounds)
     if problem.robust is not None:
         return robust_objective(problem, gains, weights, key, data)
+    if data.variants is not None:
+        return average_objective(problem, gains, weights, key, data)
     keys = jax.random.split(key, problem.noise_keys)
     total = 0.0
     per: list[dict[str, Any]] = []
@@ -150,3 +156,28 @@ def value_and_grad(problem: Problem, mode: str) -> Any:
     if mode not in ("forward", "reverse"):
         raise ValueError(f"gradient mode {mode!r}; valid: forward, reverse")
     return f
+
+
+def cost_function(problem: Problem, mode: str, weights: Any, key: Any, data: Data) -> Any:
+    """``theta -> J`` for one run with ``weights``, the noise ``key`` and ``data`` held fixed
+    (common random numbers: a line search compares points on the same noise), whose
+    ``jax.grad`` is ``value_and_grad(problem, mode)``'s gradient. In forward mode a
+    ``custom_vjp`` hands the forward sensitivities to reverse-mode callers (optax's line
+    search calls ``jax.value_and_grad``), so no reverse pass through the scan is built."""
+    if mode == "reverse":
+        return lambda theta: objective(problem, theta, weights, key, data)[0]
+    vg = value_and_grad(problem, mode)
+
+    @jax.custom_vjp
+    def J(theta: Any) -> Any:
+        return objective(problem, theta, weights, key, data)[0]
+
+    def fwd(theta: Any) -> tuple[Any, Any]:
+        value, _, g = vg(theta, weights, key, data)
+        return value, g
+
+    def bwd(g: Any, ct: Any) -> tuple[Any]:
+        return (ct * g,)
+
+    J.defvjp(fwd, bwd)
+    return J

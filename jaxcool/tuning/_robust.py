@@ -1,4 +1,6 @@
-"""Robust tuning: J is a risk measure of the cost over a fresh Monte Carlo batch each step.
+"""Robust tuning: J is a risk measure of the cost over a fresh Monte Carlo batch each step;
+and its deterministic sibling, J averaged over a fixed grid of plant parameters
+(``average_objective``, ``cost.average_over``).
 
 Each step draws ``samples`` plants and scenarios from the uncertainty spec
 (``jaxcool.uncertainty.sample``, keys from the step's key, so a resumed run draws the same
@@ -105,6 +107,35 @@ def robust_objective(problem: Any, gains: Any, weights: Any, key: Any, data: Any
         out["failed"] = jnp.sum(~ok).astype(J.dtype)
         out["eta_ess_p95_K"] = jnp.nanpercentile(jnp.where(ok, m["eta_ess_K"], jnp.nan), 95)
         per.append(out)
+    return total, {"scenarios": tuple(per), "finite": finite}
+
+
+def average_objective(problem: Any, gains: Any, weights: Any, key: Any, data: Any
+                      ) -> tuple[Any, dict[str, Any]]:  # fmt: skip
+    """J = the weighted sum over scenarios of the mean cost over every (parameter set, noise
+    key) pair: the V plant parameter sets of ``data.variants`` (``cost.average_over``) times
+    ``problem.noise_keys`` keys, the same K keys for every set (common random numbers). As in
+    the Monte Carlo batch above, the controller knows only the nominal model
+    (``data.params``), and the V x K runs are one ``simulate_batch``. aux as ``objective``'s
+    (each scenario's metrics: means over the V x K runs)."""
+    V = jax.tree_util.tree_leaves(data.variants)[0].shape[0]
+    K = problem.noise_keys
+    keys = jnp.tile(jax.random.split(key, K), (V, 1))  # run v * K + k gets key k
+    total = 0.0
+    per: list[dict[str, Any]] = []
+    finite = jnp.asarray(True)
+    for i, scenario in enumerate(data.scenarios):
+        nominal = scenario_params(data.params, scenario)
+        sets = jax.vmap(lambda p, sc=scenario: scenario_params(p, sc))(data.variants)
+        sets = jax.tree_util.tree_map(lambda x: jnp.repeat(x, K, axis=0), sets)
+        shared, treedef = jax.tree_util.tree_flatten(scenario)
+        ones = jnp.ones((V * K,), jnp.asarray(nominal.C_e).dtype)
+        J, m = simulate_batch(problem.plant, problem.controller, sets, gains, treedef,
+                              (False,) * len(shared), [], shared, keys, ones, problem.sim,
+                              nominal, reduce=lambda traj: cost_and_metrics(traj, weights))  # fmt: skip
+        total = total + data.scenario_weights[i] * jnp.mean(J)
+        finite = finite & jnp.all(m.pop("finite"))
+        per.append({k: jnp.mean(v) for k, v in m.items()})
     return total, {"scenarios": tuple(per), "finite": finite}
 
 

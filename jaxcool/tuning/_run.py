@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import time
 from collections.abc import Callable
 from typing import Any
@@ -19,9 +20,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._params import cast
-from .._simulate import PAPER_NOISE_SIGMA, simulate
 from .._motor import reachable_speed
+from .._params import cast, with_overrides
+from .._pytree import stack
+from .._simulate import PAPER_NOISE_SIGMA, simulate
 from .._validate import ConfigError, where
 from ..controllers import get_controller
 from ..plants import get_plant
@@ -37,6 +39,7 @@ from ..uncertainty import check_spec
 from ._config import TuneConfig
 from ._cost import POWER_METRICS, TERMS, CostWeights
 from ._optimize import (
+    LINE_SEARCH,
     OptimizerSpec,
     TuneState,
     evaluate,
@@ -175,16 +178,21 @@ def build(cfg: TuneConfig, lambdas: tuple[float, ...] | None = None, params: Any
     scenarios = tuple(scenarios)
     bnds = bounds(cfg, controller, params, scenarios)
     problem = Problem(plant=plant, controller=controller, sim=sim, tune=cfg.tune,
-                      noise_keys=cfg.noise_keys, robust=robust, bounded=tuple(bnds))  # fmt: skip
+                      noise_keys=cfg.noise_keys, resample=cfg.noise_resample, robust=robust, bounded=tuple(bnds))  # fmt: skip
     if robust is not None:
         for sc in scenarios:
             check_spec(robust.spec, scenario_params(params, sc), sc, sim.noise_sigma)
     base = dataclasses.replace(controller.default_gains(), **cfg.initial)
     base = cast(jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), base), dtype)
+    if cfg.average_over and robust is not None:
+        raise ConfigError(f"{where(cfg.source, 'cost.average_over')}: not with --robust (its "
+                          "Monte Carlo batch already varies the plant: put these parameters "
+                          "in its uncertainty spec)")  # fmt: skip
     data = Data(params=params, scenarios=scenarios,
                 scenario_weights=jnp.asarray(sw / sw.sum(), dtype), base_gains=base,
                 bounds={k: (jnp.asarray(lo, dtype), jnp.asarray(hi, dtype))
-                        for k, (lo, hi) in bnds.items()})  # fmt: skip
+                        for k, (lo, hi) in bnds.items()},
+                variants=parameter_sets(cfg, params, dtype))  # fmt: skip
     starts = [dict(cfg.initial)] + [{**cfg.initial, **s} for s in cfg.starts]
     lams = tuple(lambdas) if lambdas else (cfg.cost["power"],)
     runs, thetas = [], []
@@ -238,6 +246,22 @@ def build(cfg: TuneConfig, lambdas: tuple[float, ...] | None = None, params: Any
                  notices=tuple(notices), references=refs)  # fmt: skip
 
 
+def parameter_sets(cfg: TuneConfig, params: Any, dtype: Any) -> Any:
+    """The plant parameter sets of ``cost.average_over`` stacked along a leading axis (None
+    without it): ``params`` with every combination of the listed values, the first path
+    varying slowest. A path or value the plant refuses is a ``ConfigError`` naming it."""
+    if not cfg.average_over:
+        return None
+    paths = list(cfg.average_over)
+    sets = []
+    for combo in itertools.product(*cfg.average_over.values()):
+        try:
+            sets.append(cast(with_overrides(params, dict(zip(paths, combo, strict=True))), dtype))
+        except ValueError as e:
+            raise ConfigError(f"{where(cfg.source, 'cost.average_over')}: {e}") from None
+    return stack(sets)
+
+
 def evaluation_key(cfg: TuneConfig) -> Any:
     """The fixed noise key of every evaluation outside the steps: the references, the final
     pick and the summary."""
@@ -275,7 +299,7 @@ def _optimizer_and_step(problem: Problem, spec: OptimizerSpec, mode: str) -> tup
     """One optimiser and jitted step per (problem, optimiser settings, mode): building the same
     config twice in a process (a resume, the Pareto runs, tests) reuses the compiled step."""
     opt = make_optimizer(spec)
-    return opt, make_step(problem, opt, mode)
+    return opt, make_step(problem, opt, mode, line_search=spec.name in LINE_SEARCH)
 
 
 def initial_state(setup: Setup) -> TuneState:
@@ -306,7 +330,8 @@ def history_rows(setup: Setup, info: dict[str, Any], iteration: int, lr: float,
         row["p_sys_W"] = float(per[0]["p_sys_W"][r])
         row["grad_norm"] = float(info["grad_norm"][r])
         row["accepted"] = bool(info["ok"][r])
-        row["lr"] = lr
+        # a line search's step length, else the schedule's learning rate
+        row["lr"] = float(info["lr"][r]) if "lr" in info else lr
         row["wall_s"] = wall_s
         row.update(setup.values(info["theta"][r]))
         rows.append(row)
@@ -356,7 +381,7 @@ def iterate(setup: Setup, state: TuneState, record: dict[str, Any], until: int,
 
 def make_schedule_fn(setup: Setup) -> Callable[[int], float]:
     s = make_schedule(OptimizerSpec.of(setup.cfg))
-    return lambda i: float(s(i))
+    return (lambda i: float("nan")) if s is None else (lambda i: float(s(i)))
 
 
 def final_evaluation(setup: Setup, thetas: Any, key: Any) -> tuple[np.ndarray, dict[str, Any]]:
