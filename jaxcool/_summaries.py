@@ -55,11 +55,20 @@ def simulate_lines(title: str, m: dict[str, Any], st: dict[str, Any], duration: 
         f"  whole run (0-{duration:g} s): RMS error = {m['rms_error_K']:.3f} K, peak error = "
         f"{m['peak_error_K']:.3f} K, P_sys = {m['p_sys_W']:.1f} W, an actuator limit acted in "
         f"{100 * m['saturation_fraction']:.1f} % of samples",
+        f"  valve travel: pump {m['valve_travel_p_per_s']:.2f}, fan "
+        f"{m['valve_travel_f_per_s']:.2f} full strokes/s over the run",
     ], ok  # fmt: skip
 
 
 def _eta_p(m: dict[str, Any]) -> str:
-    return f"|eta_ess| {m['eta_ess_K']:.3f} K, P_sys {m['p_sys_W']:.1f} W"
+    """|eta_ess|, P_sys and, when the summary has them (files written before they were
+    metrics do not), the fan valve's travel and the fraction of samples at a limit."""
+    out = f"|eta_ess| {m['eta_ess_K']:.3f} K, P_sys {m['p_sys_W']:.1f} W"
+    if "valve_travel_f_per_s" in m:
+        out += f", fan valve {m['valve_travel_f_per_s']:.2f} strokes/s"
+    if "saturation_fraction" in m:
+        out += f", at a limit {100 * m['saturation_fraction']:.0f} %"
+    return out
 
 
 def tune_lines(s: dict[str, Any]) -> list[str]:

@@ -172,6 +172,21 @@ def test_tune_summary_names_start_defaults_and_risk():
     assert "CVaR" in text and "16 Monte Carlo samples" in text
 
 
+def test_tune_summary_shows_valve_travel_and_clips_when_present():
+    """Valve travel and the fraction at a limit are printed for each gain set when the summary
+    holds them, and a summary from before they were metrics still prints."""
+    m = {"s": {"eta_ess_K": 0.2, "p_sys_W": 170.0, "valve_travel_f_per_s": 0.42,
+               "saturation_fraction": 0.03}}
+    s = {"tuned": ["K_e"], "controller": "backstepping", "plant": "hydraulic",
+         "gradient": "forward", "iterations": 1, "best_run": 0, "J": 1.0, "J_initial": 2.0,
+         "metrics": m, "initial_metrics": _m(1.3, 174.0), "gains": {"K_e": 1e4}}
+    lines = tune_lines(s)
+    tuned = next(x for x in lines if "tuned " in x and "|eta_ess|" in x)
+    start = next(x for x in lines if "its start" in x)
+    assert "fan valve 0.42 strokes/s" in tuned and "at a limit 3 %" in tuned
+    assert "strokes" not in start
+
+
 def test_sweep_summary_warns_on_few_samples():
     assert sweep_warning(8) and "unreliable" in sweep_warning(8)
     assert sweep_warning(500) is None
