@@ -230,7 +230,7 @@ def test_lbfgs_cost_function_gradient_is_the_tuners_gradient():
 def test_lbfgs_non_finite_step_is_rejected_and_backtracked():
     """The guard works for L-BFGS as for Adam: an infinite proposal is not applied, the run
     goes back to its previous gains and optimiser state with half the step."""
-    setup = build(_lbfgs_cfg())
+    setup = build(_lbfgs_cfg(max_linesearch_steps=4))  # the descent test's compiled step
     rec = new_record(setup)
     state = iterate(setup, _infinite_proposal(setup), rec, 2)
     assert not any(r["accepted"] for r in rec["history"])
