@@ -33,7 +33,12 @@ def _common(sp: argparse.ArgumentParser, default_out: str, resume: bool = False,
                         help="override the settling time [s] after which metrics are taken")
     if solver:
         sp.add_argument("--solver", metavar="NAME",
-                        help="integrator (a name of jaxcool.SOLVERS; default rk4)")
+                        help="integrator (a name of jaxcool.SOLVERS; default rk4, "
+                             "implicit-euler-ls with --control continuous)")
+        sp.add_argument("--control", choices=["sampled", "continuous"], default=None,
+                        help="sampled: the law once per 5 ms sample, its command held "
+                             "(default); continuous: the law at every integrator stage, the "
+                             "sensor noise held over its 5 ms sample (docs/solvers.md §9)")
     sp.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

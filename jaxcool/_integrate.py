@@ -8,6 +8,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from ._implicit_ls import implicit_euler_ls_steps
 from ._stiff import exp_euler_steps, implicit_euler_steps, ros2_steps, rosenbrock_euler_steps
 
 _tm = jax.tree_util.tree_map
@@ -59,5 +60,7 @@ SOLVERS: dict[str, Callable[..., Any]] = {
     "ros2": ros2_steps,
     "exp-euler": exp_euler_steps,
     "implicit-euler": implicit_euler_steps,
+    "implicit-euler-ls": implicit_euler_ls_steps,
 }
-PLANT_AWARE: frozenset[str] = frozenset({"rosenbrock-euler", "ros2", "exp-euler", "implicit-euler"})
+PLANT_AWARE: frozenset[str] = frozenset({"rosenbrock-euler", "ros2", "exp-euler", "implicit-euler",
+                                         "implicit-euler-ls"})

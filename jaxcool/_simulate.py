@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from ._actuator import clip_opening
+from ._continuous import CONTINUOUS_SOLVER, CONTROL_MODES, closed_loop_field, trusted_from_start
 from ._integrate import PLANT_AWARE, SOLVERS
 from ._metrics import TARGET_EXCESS, Accumulator, Outcome, accumulate, init_accumulator
 from ._params import PlantParams, cast
@@ -51,7 +52,10 @@ class SimConfig:
     keep every N-th sample in the trajectory; ``noise``: add sensor noise; ``noise_sigma``: its
     standard deviation (sensor units); ``checkpoint``: rematerialise each saved block in reverse
     mode (bounded memory); ``soft_peak_tau``: temperature [K] of the smooth peak error
-    (``jaxcool.metrics`` key ``soft_peak_K``, the differentiable stand-in for ``eta_ess_K``).
+    (``jaxcool.metrics`` key ``soft_peak_K``, the differentiable stand-in for ``eta_ess_K``);
+    ``control``: ``"sampled"`` (the law once per sample, its command held) or
+    ``"continuous"`` (the law at every integrator stage, the noise held over the sample;
+    ``jaxcool._continuous``, docs/solvers.md §9).
     """
 
     control_dt: float = 5.0e-3
@@ -67,6 +71,7 @@ class SimConfig:
     #: ``Outcome.UNTRUSTED_STEP`` where the two disagree (``docs/solvers.md`` §4); costs one
     #: extra sample per ``save_every`` samples. The states and metrics are unchanged.
     trust_check: bool = True
+    control: str = "sampled"
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.control_dt) and self.control_dt > 0):
@@ -81,10 +86,21 @@ class SimConfig:
             raise ValueError(f"soft_peak_tau = {self.soft_peak_tau!r} K must be finite and > 0")
         if self.solver is not None and self.solver not in SOLVERS:
             raise ValueError(f"solver = {self.solver!r}; valid: {', '.join(SOLVERS)}")
+        if self.control not in CONTROL_MODES:
+            raise ValueError(f"control = {self.control!r}; valid: "
+                             f"{', '.join(CONTROL_MODES)}")  # fmt: skip
 
     def solver_name(self, plant: Plant) -> str:
-        """The integrator of a run: ``solver``, or the plant's ``default_solver`` if None."""
-        return plant.default_solver if self.solver is None else self.solver
+        """The integrator of a run: ``solver``, or if None the plant's ``default_solver``
+        (continuous control: ``CONTINUOUS_SOLVER``)."""
+        if self.solver is not None:
+            return self.solver
+        return CONTINUOUS_SOLVER if self.continuous else plant.default_solver
+
+    @property
+    def continuous(self) -> bool:
+        """Whether the law is evaluated at every integrator stage (``control``)."""
+        return self.control == "continuous"
 
     def n_substeps(self, plant: Plant) -> int:
         """Sub-steps per sample: ``substeps``, or (None) as many as the plant's default
@@ -310,8 +326,14 @@ def simulate(
     # The trust check's second integration of a sample: a stiff solver against the plant's
     # explicit reference (RK4 at ``default_dt``: its error at 5 ms is not O(h) on every plant,
     # so its own half step can agree with it while both are wrong, docs/solvers.md §4); RK4
-    # against itself at half the step.
-    if solver in PLANT_AWARE:
+    # against itself at half the step. Continuous control: the same closed-loop field and
+    # solver at twice the sub-steps (an explicit reference is unstable on the law's fast
+    # loops, docs/solvers.md §9).
+    if config.continuous:
+
+        def fine_solve(f: Any, t: Any, y: Any) -> Any:
+            return solve(f, t, y, dt / 2, 2 * m)
+    elif solver in PLANT_AWARE:
         m_fine = max(1, math.ceil(config.control_dt / plant.default_dt - 1e-9))
 
         def fine_solve(f: Any, t: Any, y: Any) -> Any:
@@ -327,9 +349,16 @@ def simulate(
         cs = control_step(plant, controller, k, c.state, c.cstate, params, model, gains,
                           scenario, key, sigma, config.control_dt)  # fmt: skip
 
-        def f(t: Any, y: tuple) -> tuple:
-            return plant.vector_field(t, _clamped(y[0]), cs.u, params,
-                                      disturbance_at(scenario, t))  # fmt: skip
+        if config.continuous:  # the law inside the vector field, the noise held
+            clean = None if sigma is None else plant.measure(c.state, params, cs.dist)
+            f = closed_loop_field(plant, controller, c.cstate, (clean, cs.meas), params, model,
+                                  gains, scenario, config.control_dt, disturbance_at,
+                                  _clamped)  # fmt: skip
+        else:
+
+            def f(t: Any, y: tuple) -> tuple:
+                return plant.vector_field(t, _clamped(y[0]), cs.u, params,
+                                          disturbance_at(scenario, t))  # fmt: skip
 
         new_state, new_quad = solve(f, cs.t, (c.state, c.quad), dt, m)
         finite = _all_finite((new_state, new_quad))
@@ -380,7 +409,7 @@ def simulate(
     state0 = plant.init_state(params, scenario.init, dtype)
     z = jnp.zeros((), dtype)
     # A stiff solver on a plant it was not validated on is untrusted from the start.
-    flagged = solver in PLANT_AWARE and not plant.stiff_validated
+    flagged = not trusted_from_start(plant, solver in PLANT_AWARE, config.continuous)
     carry0 = _Carry(state=state0, quad=Flows.zeros(z),
                     cstate=controller.init_state(model, gains, dtype), acc=init_accumulator(dtype),
                     outcome=jnp.asarray(Outcome.UNTRUSTED_STEP if flagged else Outcome.SOUND,

@@ -94,20 +94,30 @@ def _solver(name: str | None) -> dict[str, str]:
     return {"solver": name}
 
 
+def _control(args: argparse.Namespace, file_sim: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The ``[sim]`` entries of ``--gains FILE``'s ``sim`` table (``control``), then of
+    ``--control`` (which wins)."""
+    out = dict(file_sim or {})
+    if args.control is not None:
+        out["control"] = args.control
+    return out
+
+
 def _tuned(path: str | None, controller: str | None, default: str = "backstepping"
-           ) -> tuple[str, dict[str, float]]:  # fmt: skip
-    """The controller to run and the gains of ``--gains FILE`` (a ``best_gains.json``). The
-    file's controller is used when ``--controller`` is not given; a different one is refused,
-    since its gains would mean nothing to that law."""
+           ) -> tuple[str, dict[str, float], dict[str, Any]]:  # fmt: skip
+    """The controller to run, the gains and the ``sim`` table of ``--gains FILE`` (a
+    ``best_gains.json``, or a bundled ``tuning/gains/*.json``). The file's controller is used
+    when ``--controller`` is not given; a different one is refused, since its gains would mean
+    nothing to that law."""
     if path is None:
-        return controller or default, {}
+        return controller or default, {}, {}
     from .setup import load_gains_file  # deferred: loads jax
 
     f = load_gains_file(path)
     if controller is not None and f.controller is not None and controller != f.controller:
         raise InputError(f"--gains {path!r} holds gains of controller {f.controller!r}, not "
                          f"--controller {controller!r}; drop --controller or pick another file")
-    return controller or f.controller or default, f.gains
+    return controller or f.controller or default, f.gains, f.sim
 
 
 def _bar(progress: bool, total: int, desc: str) -> Any:
@@ -132,13 +142,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from .io.outdir import write_npz
     from .setup import resolve
 
-    controller_name, tuned = _tuned(args.gains, args.controller)
+    controller_name, tuned, file_sim = _tuned(args.gains, args.controller)
     study = resolve(args.plant, controller_name, args.params, args.scenario,
                     overrides=_parse_assignments(args.set, "set"),
                     gains={**tuned, **_parse_assignments(args.gain, "gain")}, load=args.load,
                     duration=args.duration, settle=args.settle,
                     sim={"noise": not args.no_noise, "save_every": args.save_every,
-                         "substeps": args.substeps, **_solver(args.solver)},
+                         "substeps": args.substeps, **_solver(args.solver),
+                         **_control(args, file_sim)},
                     names={"controller": "--controller", "duration": "--duration",
                            "gains": "--gain"})  # fmt: skip
     out = _out(args)
@@ -261,7 +272,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     solver = _solver(args.solver).get("solver")
     out = _out(args)
     res = reproduce(args.study, out, duration=args.duration, settle=args.settle, solver=solver,
-                    progress=not args.no_progress)  # fmt: skip
+                    control=args.control, progress=not args.no_progress)  # fmt: skip
     _notify(res.get("notices", ()))
     print((out / "report.md").read_text())
     print(f"results in {out}/")
@@ -297,14 +308,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             raise InputError(f"{flag} {v} must be an integer >= 1")
     src = cfg.source or None
     if args.gains is not None:
-        controller_name, tuned = _tuned(args.gains, None)
+        controller_name, tuned, file_sim = _tuned(args.gains, None)
+        cfg = dataclasses.replace(cfg, sim={**cfg.sim, **file_sim})
         if controller_name != cfg.controller and args.config is not None:
             raise InputError(f"--gains {args.gains!r} holds gains of controller "
                              f"{controller_name!r}; the sweep config runs {cfg.controller!r}")
         cfg = dataclasses.replace(cfg, controller=controller_name, gains={**cfg.gains, **tuned})
     study = resolve(cfg.plant, cfg.controller, cfg.params, cfg.scenario, gains=cfg.gains,
                     load=cfg.load, settle=args.settle if args.settle is not None else cfg.settle,
-                    sim={"noise": cfg.noise, **cfg.sim, **_solver(args.solver)},
+                    sim={"noise": cfg.noise, **cfg.sim, **_solver(args.solver), **_control(args)},
                     duration=args.duration if args.duration is not None else cfg.duration,
                     source=src,
                     names={"duration": "--duration"} if args.duration is not None else None)

@@ -21,45 +21,61 @@ import numpy as np
 
 from . import _params
 from ._metrics import metrics, status
+from ._scenario import InitialState
+from ._signals import Command, Disturbance
 from ._simulate import simulate
+from .controllers import get_controller
 from .io.files import write_json
 from .io.outdir import write_text
 from .io.plots_paper import plot_study
-from .setup import resolve
+from .plants import get_plant
+from .setup import load_gains_file, resolve
 
 STUDIES = ("fig3", "test1", "test2", "table3")
-#: The paper's ideal sensors (no lag, noise-free pressures), as ``--set`` overrides.
 #: Closed-loop runs per study (the progress bar's length).
-RUNS = {"fig3": 2, "test1": 1, "test2": 6, "table3": 6}
+RUNS = {"fig3": 3, "test1": 1, "test2": 7, "table3": 7}
+#: The bundled gain files (``jaxcool simulate --gains FILE``), in the repository's tuning/gains.
+GAINS_DIR = Path(__file__).resolve().parent.parent / "tuning" / "gains"
+FIG3_GAINS = "paper-fig3-backstepping-paper.json"
 
 
 @dataclasses.dataclass
 class Options:
     """How the studies run: ``duration``/``settle`` [s] override every scenario's (a short
-    smoke run; the report then says so), ``solver``: a ``jaxcool.SOLVERS`` name; ``tick`` is
-    called after each run (the progress bar) with its label; ``notices`` collects moved
-    settling times."""
+    smoke run; the report then says so), ``solver``: a ``jaxcool.SOLVERS`` name; ``control``:
+    the controller mode (``SimConfig.control``) of every run that does not fix its own;
+    ``tick`` is called after each run (the progress bar) with its label; ``notices`` collects
+    moved settling times."""
 
     duration: float | None = None
     settle: float | None = None
     solver: str | None = None
+    control: str | None = None
     tick: Any = None
     notices: list[str] = dataclasses.field(default_factory=list)
 
 
 def run_case(plant: str, controller: str, scenario: str, params: Any = None, gains: Any = None,
-             seed: int = 0, opts: Options | None = None) -> dict[str, Any]:  # fmt: skip
-    """One closed-loop run; returns the saved signals (every 0.5 s) and the metrics."""
+             seed: int = 0, opts: Options | None = None, control: str | None = None,
+             overrides: dict[str, float] | None = None) -> dict[str, Any]:  # fmt: skip
+    """One closed-loop run; returns the saved signals (every 0.5 s) and the metrics.
+    ``gains``: a gain pytree, or a dict of overrides of the controller's defaults;
+    ``control``: this run's controller mode (None: ``opts.control``, else sampled);
+    ``overrides``: dotted-path parameter overrides."""
     opts = opts or Options()
-    sim = {"save_every": 100, **({"solver": opts.solver} if opts.solver else {})}
+    control = control or opts.control
+    sim = {"save_every": 100, **({"solver": opts.solver} if opts.solver else {}),
+           **({"control": control} if control else {})}
     # The paper plant reproduces the paper's simulation: ``resolve`` gives it the paper's model
     # in every piece (constant loads, ideal temperature sensors, noise-free pressures;
     # docs/model.md §11).
+    as_table = isinstance(gains, dict)
     st = resolve(plant, controller, "bench" if params is None else params, scenario,
+                 overrides=overrides, gains=gains if as_table else None,
                  duration=opts.duration, settle=opts.settle, sim=sim,
                  names={"duration": "--duration"})  # fmt: skip
     opts.notices += [n for n in st.notices if n not in opts.notices]
-    s, g = st.scenario, st.gains if gains is None else gains
+    s, g = st.scenario, st.gains if gains is None or as_table else gains
     t0 = time.perf_counter()
     tr = jax.block_until_ready(simulate(st.plant, st.controller, _params.cast(st.params, np.float64),
                                         g, s, jax.random.PRNGKey(seed), st.sim))  # fmt: skip
@@ -74,7 +90,7 @@ def run_case(plant: str, controller: str, scenario: str, params: Any = None, gai
         opts.tick(f"{controller} on {plant}, {scenario}")
     return {"label": f"{controller} on {plant}", "wall_s": wall, "metrics": m,
             "sound": bool(health["sound"]), "outcome": int(health["outcome"]), "settle": s.settle,
-            **sig}  # fmt: skip
+            "control": st.sim.control, "omega_p_max": float(st.params.omega_p_max), **sig}  # fmt: skip
 
 
 def _window(x: np.ndarray, mask: np.ndarray, how: str) -> float:
@@ -110,6 +126,10 @@ def study_table3(out: Path, opts: Options | None = None) -> tuple[list[str], dic
                    opts=opts)  # fmt: skip
     lit_b = run_case("paper", "backstepping-paper", "paper-test2", opts=opts)
     lit_h = run_case("hydraulic", "backstepping-paper", "paper-test2", opts=opts)
+    # The PID and PWM hold the pump at 62.8 rad/s; backstepping at the scenario's omega_po.
+    w_pid = float(get_controller("pid").omega_pump)
+    same = run_case("hydraulic", "backstepping", "paper-test2", gains={"omega_po": w_pid},
+                    opts=opts)  # fmt: skip
     plot_study(runs, out / "fig5_table3.png", "paper-test2 (Fig. 5, Table 3), hydraulic plant")
     plot_study({"published law (printed gains)": lit_h,
                 "corrected backstepping": runs["backstepping"]},
@@ -118,12 +138,24 @@ def study_table3(out: Path, opts: Options | None = None) -> tuple[list[str], dic
     by_err = sorted(runs, key=lambda k: runs[k]["metrics"]["eta_ess_K"])
     by_pow = sorted(runs, key=lambda k: runs[k]["metrics"]["p_sys_W"])
     lm, bm, hm = lit["metrics"], lit_b["metrics"], lit_h["metrics"]
+    sm, b0 = same["metrics"], runs["backstepping"]["metrics"]
+    w_po = float(resolve(scenario="paper-test2").params.omega_po)
     lines = [
         "## Test two: Fig. 5 and Table 3", "",
         "Plant `hydraulic`, parameter set `bench`, scenario `paper-test2` (12 kW, parked, "
         "T_ed = 322 + 2 sin(pi t/150) K, 600 s, measured after 150 s).", "",
         "| controller | paper abs(eta_ess) [K] | ours [K] | verdict | paper P_sys [W] | ours [W] "
         "| verdict (±15 %) |", "|---|---|---|---|---|---|---|", *rows, "",
+        "The P_sys verdict is not an independent check: the fan's damping B_mf is not legible in "
+        "the paper and was chosen so that the bench steady state lands near Table 3's 165 W "
+        "(`docs/parameters.md`, B_mf), so agreement within ±15 % holds by construction, and a "
+        "miss says how far a controller's operating point moved from that steady state.", "",
+        f"The PID and PWM hold the pump at {w_pid:g} rad/s; backstepping runs it at the "
+        f"scenario's omega_po = {w_po:g} rad/s and above. The power comparison is therefore "
+        "partly a comparison of pump speeds. Backstepping with omega_po = "
+        f"{w_pid:g} rad/s (the same pump floor as the PID): abs(eta_ess) {_fmt(sm['eta_ess_K'])} K, "
+        f"P_sys {_fmt(sm['p_sys_W'])} W, against {_fmt(b0['eta_ess_K'])} K and "
+        f"{_fmt(b0['p_sys_W'])} W at omega_po = {w_po:g} rad/s.", "",
         f"Ordering by tracking error, best first: ours {by_err}, paper "
         "['backstepping', 'pid', 'pwm']. By power, lowest first: ours "
         f"{by_pow}, paper ['pwm', 'pid', 'backstepping'].", "",
@@ -156,37 +188,144 @@ def study_table3(out: Path, opts: Options | None = None) -> tuple[list[str], dic
     ]  # fmt: skip
     res = {k: {"metrics": v["metrics"], "sound": v["sound"]} for k, v in runs.items()}
     res["printed-gains"] = {"paper/paper-printed": lm, "paper/bench": bm, "hydraulic/bench": hm}
+    res[f"backstepping omega_po={w_pid:g}"] = {"metrics": sm, "sound": same["sound"]}
     return lines, res
 
 
+#: A T_r excursion after a heat drop counts as the paper's spike from this size [K] (the scale
+#: of its tracking bound).
+SPIKE_K = 0.5
+#: The pump "seeks its maximum" when it reaches this fraction of omega_p,max after 300 s.
+SEEK_FRACTION = 0.95
+
+
+def bundled_gains(name: str) -> Any:
+    """A bundled gain file of ``GAINS_DIR`` (a ``GainsFile``: gains, controller, sim)."""
+    return load_gains_file(GAINS_DIR / name, "bundled gains")
+
+
+def fig3_measures(r: dict[str, Any]) -> dict[str, Any]:
+    """Fig. 3's three readings of one run: |eta_ess|, the largest pump speed after the heat
+    rise at 300 s, and the largest (signed) T_r excursion in the 100 s after each heat drop
+    (1000, 1700 s) from its mean over the 50 s before."""
+    t, T_r = r["t"], r["T_r"]
+    spikes = []
+    for a in (1000.0, 1700.0):
+        post = T_r[(t > a) & (t < a + 100.0)]
+        pre = _window(T_r, (t > a - 50.0) & (t < a), "mean")
+        spikes.append(float("nan") if post.size == 0 else
+                      float(post[np.argmax(np.abs(post - pre))] - pre))  # fmt: skip
+    return {"eta_ess_K": r["metrics"]["eta_ess_K"],
+            "omega_p_after_300s": _window(r["omega_p"], t > 300.0, "max"),
+            "T_r_spikes_K": spikes, "saturation_fraction": r["metrics"]["saturation_fraction"],
+            "sound": r["sound"], "control": r["control"]}  # fmt: skip
+
+
+def _fig3_row(name: str, r: dict[str, Any], x: dict[str, Any]) -> str:
+    wmax, top = x["omega_p_after_300s"], r["omega_p_max"]
+    seek = ("seeks it" if wmax >= SEEK_FRACTION * top else
+            f"misses: {100 * wmax / top:.0f} % of {top:.0f}")  # fmt: skip
+    sp = x["T_r_spikes_K"]
+    spike = "both" if all(abs(v) >= SPIKE_K for v in sp) else "misses"
+    return (f"| {name} | {x['control']} | {_fmt(x['eta_ess_K'])} "
+            f"({_upper(x['eta_ess_K'], 0.5)}) | {wmax:.1f} ({seek}) | {sp[0]:+.2f} / "
+            f"{sp[1]:+.2f} ({spike}) | {100 * x['saturation_fraction']:.0f} % | {r['sound']} |")
+
+
+def steady_T_e(plant: str, omega_p: float, omega_f: float, Q_in: float, Q_o: float = 0.0,
+               T_inf: float = 300.0) -> float:
+    """The engine temperature [K] at which the plant's two thermal nodes are in equilibrium
+    with the pump and fan held at ``omega_p``, ``omega_f`` [rad/s] (bench parameters). The
+    nodes are affine in (T_e, T_r) at fixed speeds, so one Newton step from any point is the
+    equilibrium."""
+    import jax.numpy as jnp  # deferred with the rest of jax's numerics
+
+    pl, params = get_plant(plant), _params.cast(_params.bench(), np.float64)
+    dist = Disturbance(Q_in=jnp.asarray(Q_in), Q_o=jnp.asarray(Q_o), T_inf=jnp.asarray(T_inf))
+    s0 = pl.init_state(params, InitialState(T_e=320.0, T_r=315.0, omega_p=omega_p,
+                                            omega_f=omega_f), np.float64)  # fmt: skip
+    u = pl.hold(Command(X_p=jnp.asarray(0.5), X_f=jnp.asarray(0.5)), s0, params)
+
+    def rates(x: Any) -> Any:
+        st = dataclasses.replace(s0, dT_e=x[0], dT_r=x[1])
+        d = pl.vector_field(0.0, st, u, params, dist)[0]
+        return jnp.stack([d.dT_e, d.dT_r])
+
+    x0 = jnp.stack([s0.dT_e, s0.dT_r])
+    x = x0 - jnp.linalg.solve(jax.jacfwd(rates)(x0), rates(x0))
+    return float(params.T_ref + x[0])
+
+
 def study_fig3(out: Path, opts: Options | None = None) -> tuple[list[str], dict[str, Any]]:
-    """Sec. 5.1 / Fig. 3: the published law on the paper plant; the corrected one on the
-    physical plant for comparison."""
-    runs = {"backstepping-paper on paper": run_case("paper", "backstepping-paper", "paper-fig3",
-                                                    opts=opts),
-            "backstepping on hydraulic": run_case("hydraulic", "backstepping", "paper-fig3",
-                                                  opts=opts)}  # fmt: skip
+    """Sec. 5.1 / Fig. 3: the published law on the paper plant in continuous time (the
+    bundled gains, and the printed ones if those differ) and as a 5 ms sampled-data law; the
+    corrected one on the physical plant for comparison."""
+    f = bundled_gains(FIG3_GAINS)
+    printed = dataclasses.asdict(get_controller("backstepping-paper").default_gains())
+    mode = f.sim.get("control", "sampled")
+    runs = {f"published law, {FIG3_GAINS}": run_case("paper", "backstepping-paper",
+                                                      "paper-fig3", gains=f.gains, opts=opts,
+                                                      control=mode)}  # fmt: skip
+    if f.gains != printed:
+        runs["published law, printed gains"] = run_case("paper", "backstepping-paper",
+                                                        "paper-fig3", opts=opts,
+                                                        control="continuous")  # fmt: skip
+    runs["published law, printed gains, 5 ms sampled"] = run_case(
+        "paper", "backstepping-paper", "paper-fig3", opts=opts, control="sampled")
+    runs["backstepping on hydraulic"] = run_case("hydraulic", "backstepping", "paper-fig3",
+                                                 opts=opts)  # fmt: skip
     plot_study(runs, out / "fig3.png", "paper-fig3 (Fig. 3)", disturbances=True)
-    rows = []
-    for name, r in runs.items():
-        m, t = r["metrics"], r["t"]
-        wmax = _window(r["omega_p"], t > 300.0, "max")
-        spike = [_window(r["T_r"], (t > a) & (t < a + 100), "max")
-                 - _window(r["T_r"], (t > a - 50) & (t < a), "mean")
-                 for a in (1000.0, 1700.0)]  # fmt: skip
-        rows.append(f"| {name} | {_fmt(m['eta_ess_K'])} ({_upper(m['eta_ess_K'], 0.5)}) | "
-                    f"{wmax:.1f} | {spike[0]:+.2f} / {spike[1]:+.2f} | "
-                    f"{100 * m['saturation_fraction']:.0f} % |")
+    meas = {k: fig3_measures(r) for k, r in runs.items()}
+    rows = [_fig3_row(k, runs[k], meas[k]) for k in runs]
+    # Fig. 3's pump speed from the model: at equilibrium the pump carries Q_in across
+    # Delta = T_e - T_r, and the law drives T_e to T_ed and (T_e > T_ed) T_r to T_vro.
+    bench, law = _params.bench(), get_controller("backstepping-paper")
+    first = next(iter(runs.values()))
+    i_max = int(np.argmax(first["Q_in"]))
+    q_max, q_o, T_ed = (float(first[k][i_max]) for k in ("Q_in", "Q_o", "T_ed"))
+    w_need = q_max / (bench.M1 * (T_ed - law.T_vro))
+    w_hyd = meas["backstepping on hydraulic"]["omega_p_after_300s"]
+    w_ntu = {f"{p}@{w:.0f}": steady_T_e(p, w, 150.0, q_max, q_o)
+             for p in ("hydraulic", "hydraulic/eq2") for w in (w_hyd, 150.0)}  # fmt: skip
+    lo, hi = (f"{w_hyd:.0f}", "150")
+    gains_txt = ", ".join(f"{k} = {v:g}" for k, v in f.gains.items())
     lines = [
         "## Sec. 5.1 / Fig. 3: load and ram-air cycle", "",
         "Scenario `paper-fig3` (profiles reconstructed, see its docstring), 2500 s, measured "
-        "after 200 s. Paper: abs(eta_ess) <= 0.5 K; the pump seeks 150 rad/s after the heat rise "
-        "at 300 s; T_r spikes near 1000 s and 1700 s when Q_in drops.", "",
-        "| run | abs(eta_ess) [K] | max pump speed after 300 s [rad/s] | T_r rise after the "
-        "drops at 1000 / 1700 s [K] | samples at a limit |", "|---|---|---|---|---|", *rows, "",
+        "after 200 s. Paper: abs(eta_ess) <= 0.5 K; the pump seeks its maximum 150 rad/s after "
+        "the heat rise at 300 s; T_r spikes near 1000 s and 1700 s when Q_in drops. Sec. 5.1 "
+        "gives 5 ms as the sampling time of the sensor noise, not of the controller: "
+        "`continuous` runs the law at every integrator stage with the noise held over its 5 ms "
+        "sample (docs/solvers.md §9); `sampled` is a digital implementation of the law at 5 ms.",
+        "",
+        f"Bundled gains `tuning/gains/{FIG3_GAINS}` ({gains_txt}; mode {mode}); one run of "
+        f"them: `jaxcool simulate --plant paper --scenario paper-fig3 --gains "
+        f"tuning/gains/{FIG3_GAINS}`.", "",
+        f"| run | control | abs(eta_ess) [K] | max pump speed after 300 s [rad/s] | T_r "
+        f"excursion after the drops at 1000 / 1700 s [K] (spike: >= {SPIKE_K:g} K) | samples "
+        "at a limit | sound |", "|---|---|---|---|---|---|---|", *rows, "",
+        f"**The pump speed is a miss of the model, not of the gains.** At equilibrium the pump "
+        f"carries Q_in across Delta = T_e - T_r (eq. 1), and eq. (2) rejects "
+        f"M2 omega_f (T_e - T_inf) whatever the coolant flow: pump flow does not change the "
+        f"heat rejected, only T_r. The law drives T_e to T_ed and, when hot, T_r to T_vro, so "
+        f"the pump settles at Q_in / (M1 (T_ed - T_vro)) = {w_need:.0f} rad/s at the "
+        f"{q_max / 1e3:.0f} kW peak (M1 = {bench.M1:.1f} W s/(K rad), T_vro = "
+        f"{law.T_vro:g} K); 150 rad/s would need T_ed - T_r = "
+        f"{q_max / (bench.M1 * 150.0):.2f} K. The `hydraulic` plant's bounded (NTU) radiator "
+        f"rejects eps_a C_a (T_r - T_inf), from the radiator outlet, so there pump flow does "
+        f"matter: with the fan held at 150 rad/s, {q_max / 1e3:.0f} kW and the ram air of that "
+        f"phase (Q_o = {q_o / 1e3:.0f} kW), raising the pump "
+        f"from {lo} rad/s (the corrected law's largest speed on `hydraulic` here) to {hi} rad/s "
+        f"lowers the equilibrium T_e from {w_ntu[f'hydraulic@{lo}']:.2f} to "
+        f"{w_ntu[f'hydraulic@{hi}']:.2f} K; with eq. (2) (`hydraulic/eq2`) it stays at "
+        f"{w_ntu[f'hydraulic/eq2@{lo}']:.2f} / {w_ntu[f'hydraulic/eq2@{hi}']:.2f} K.", "",
         "![Fig. 3](fig3.png)", "",
     ]  # fmt: skip
-    return lines, {k: {"metrics": v["metrics"], "sound": v["sound"]} for k, v in runs.items()}
+    res = {k: {"metrics": v["metrics"], "sound": v["sound"], "fig3": meas[k]}
+           for k, v in runs.items()}  # fmt: skip
+    res["steady_T_e_fan150"] = w_ntu
+    res["pump_speed_needed"] = w_need
+    return lines, res
 
 
 def study_test1(out: Path, opts: Options | None = None) -> tuple[list[str], dict[str, Any]]:
@@ -218,10 +357,12 @@ def check_study(which: str) -> tuple[str, ...]:
 
 
 def reproduce(which: str, out: Path, duration: float | None = None, settle: float | None = None,
-              solver: str | None = None, progress: bool = False) -> dict[str, Any]:  # fmt: skip
+              solver: str | None = None, progress: bool = False,
+              control: str | None = None) -> dict[str, Any]:  # fmt: skip
     """Run the named study (or ``all``); write report.md, results.json and figures to ``out``.
     ``duration``, ``settle`` [s]: override every scenario's (a smoke run: the paper's figures
-    need the full horizons); ``solver``: the integrator; ``progress``: a bar over the runs."""
+    need the full horizons); ``solver``: the integrator; ``control``: the controller mode of
+    the runs that do not fix their own (Fig. 3's do); ``progress``: a bar over the runs."""
     names = check_study(which)
     funcs = {"fig3": study_fig3, "test1": study_test1, "test2": study_table3,
              "table3": study_table3}  # fmt: skip
@@ -234,7 +375,7 @@ def reproduce(which: str, out: Path, duration: float | None = None, settle: floa
         bar.set_postfix_str(label, refresh=False)
         bar.update(1)
 
-    opts = Options(duration=duration, settle=settle, solver=solver, tick=tick)
+    opts = Options(duration=duration, settle=settle, solver=solver, control=control, tick=tick)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     report: list[str] = []
@@ -249,10 +390,12 @@ def reproduce(which: str, out: Path, duration: float | None = None, settle: floa
         bar.close()
     wall = time.perf_counter() - t0
     flags = "".join(f" --{k} {v:g}" for k, v in (("duration", duration), ("settle", settle))
-                    if v is not None) + (f" --solver {solver}" if solver else "")  # fmt: skip
+                    if v is not None) + (f" --solver {solver}" if solver else "") + (
+        f" --control {control}" if control else "")  # fmt: skip
     head = ["# jaxcool: the paper reproduced", "",
             f"Generated by `jaxcool reproduce {which}{flags} --out {out}` in {wall:.0f} s. Gains "
-            "are each controller's documented defaults, not tuned. Parameter set `bench` "
+            "are each controller's documented defaults, not tuned, unless a study names a "
+            "bundled gain file (tuning/gains/). Parameter set `bench` "
             "(`docs/parameters.md`) unless stated.", ""]  # fmt: skip
     if duration is not None or settle is not None:
         head += ["**A shortened run** (smoke test): the paper's figures and verdicts need the "

@@ -203,12 +203,14 @@ class GainsFile:
     """The gains a tuning run wrote (``best_gains.json``): ``gains`` (every tuned value:
     gains, filter constants, rates, design set-points such as backstepping's ``omega_po`` and
     ``T_vro``), and the ``controller`` and ``plant`` they were tuned for
-    when the file says so."""
+    when the file says so; ``sim``: ``SimConfig`` fields the gains need (a bundled file's
+    ``{"control": "continuous"}``; checked where the ``SimConfig`` is built)."""
 
     gains: dict[str, float]
     controller: str | None = None
     plant: str | None = None
     path: str = ""
+    sim: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
 def load_gains_file(path: str | Path, name: str = "--gains") -> GainsFile:
@@ -227,9 +229,11 @@ def load_gains_file(path: str | Path, name: str = "--gains") -> GainsFile:
     for k, v in doc["gains"].items():
         check_number(f"{p}: gains.{k}", v, error=ValueError)
         gains[k] = float(v)
-    ctrl, plant = doc.get("controller"), doc.get("plant")
+    ctrl, plant, sim = doc.get("controller"), doc.get("plant"), doc.get("sim", {})
+    check_keys(f"{p}: sim", sim, [f.name for f in dataclasses.fields(SimConfig)], ValueError)
     return GainsFile(gains=gains, controller=ctrl if isinstance(ctrl, str) else None,
-                     plant=plant if isinstance(plant, str) else None, path=str(p))  # fmt: skip
+                     plant=plant if isinstance(plant, str) else None, path=str(p),
+                     sim=dict(sim))  # fmt: skip
 
 
 def resolve_gains(controller: Controller, overrides: Mapping[str, float] | None = None,

@@ -1,0 +1,143 @@
+"""The continuous-time controller mode (``SimConfig(control="continuous")``, docs/solvers.md §9)
+and its integrator ``implicit-euler-ls``."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxcool as jc
+from jaxcool.setup import resolve
+
+#: The check gains: speed loops J/(x_m K) of 1.5 ms (pump) and 2.7 ms (fan), slow
+#: enough for a 0.2 ms sampled-data run to be near continuous itself.
+_CHECK_GAINS = {"K_e": 6000.0, "K_r": 6000.0, "K_p": 20.0, "K_f": 2500.0}
+
+
+def _hot_fig3(duration=10.0):
+    """paper-fig3 started above the set-point (T_e 324 K > T_ed 322 K): the pump target rises
+    above omega_po and the fan starts, so both speed loops move within the run."""
+    sc = jc.shorten(jc.get_scenario("paper-fig3"), duration)
+    return dataclasses.replace(sc, init=dataclasses.replace(sc.init, T_e=324.0, T_r=318.0))
+
+
+def _paper_run(control, gains=None, scenario=None, **sim):
+    st = resolve("paper", "backstepping-paper", "bench", scenario or _hot_fig3(), gains=gains,
+                 sim={"control": control, "save_every": 1, "noise": False, **sim})
+    return jc.simulate(*st.loop, jax.random.PRNGKey(0), st.sim)
+
+
+def _on_grid(traj, every):
+    """T_e, omega_p, omega_f at the 5 ms grid of a run saved every ``every`` samples."""
+    return [np.asarray(x)[::every] for x in (traj.T_e, traj.state.omega_p, traj.state.omega_f)]
+
+
+def test_control_mode_is_validated():
+    with pytest.raises(ValueError, match="control = 'digital'; valid: sampled, continuous"):
+        jc.SimConfig(control="digital")
+    assert jc.SimConfig().control == "sampled"
+
+
+def test_sampled_mode_is_the_default_path_bit_for_bit():
+    """``control="sampled"`` is the default and leaves the run unchanged (the continuous mode
+    changing it is shown by the tests below, which differ from sampled runs)."""
+    st = resolve("paper", "backstepping-paper", "bench", "paper-fig3", duration=1.0,
+                 sim={"save_every": 1})
+    key = jax.random.PRNGKey(3)
+    a = jc.simulate(*st.loop, key, st.sim)
+    b = jc.simulate(*st.loop, key, dataclasses.replace(st.sim, control="sampled"))
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_line_search_finds_the_band_between_two_clips():
+    """A speed loop of 15 us between two clips (the printed pump gain on the paper plant): plain
+    Newton from a clipped start cycles between the clips; the line-searched backward Euler lands
+    on the exact backward Euler solution (here on the linear piece)."""
+    c, K, M, r, h = 7700.0, 6.7e4, 4.0e4, 35.0, 2.5e-3
+
+    def f(t, y):
+        s = y[0]
+        return (c - M * jnp.clip(K * (s - r) / M, 0.0, 1.0), 0.0 * s)
+
+    s0 = jnp.asarray(r - 0.085)  # X = 0 at the start (clipped), the solution is inside the band
+    exact = (s0 + h * c + h * K * r) / (1.0 + h * K)
+    assert 0.0 < K * (exact - r) < M
+    kw = dict(storage=lambda s: 0.0 * s, scale=1.0)
+    y0 = (s0, jnp.asarray(0.0))
+    ls = jc.SOLVERS["implicit-euler-ls"](f, 0.0, y0, jnp.asarray(h), 1, **kw)[0]
+    plain = jc.SOLVERS["implicit-euler"](f, 0.0, y0, jnp.asarray(h), 1, **kw)[0]
+    assert abs(float(ls - exact)) < 1e-9
+    assert abs(float(plain - exact)) > 1.0
+
+
+@pytest.mark.slow
+def test_continuous_converges_to_a_fast_sampled_run():
+    """The continuous mode (5 ms noise samples, implicit-euler-ls) against the same law sampled
+    at 0.04 ms (one RK4 step per sample, 37 samples per pump time constant), noise off, 5 s
+    from a hot start (the pump accelerates from 35 to 90 rad/s in 15 ms, then follows its
+    target): the error falls with the step, 2 -> 10 steps per sample (first order), and at 10
+    it is within 0.4 rad/s and 4e-4 K (measured 0.26 rad/s, 2.2e-4 K; docs/solvers.md §9)."""
+    sc = _hot_fig3(5.0)
+    ref = _on_grid(_paper_run("sampled", _CHECK_GAINS, scenario=sc, control_dt=4e-5, substeps=1,
+                              solver="rk4"), 125)  # fmt: skip
+    errs = {}
+    for m in (2, 10):
+        cont = _on_grid(_paper_run("continuous", _CHECK_GAINS, scenario=sc, substeps=m), 1)
+        errs[m] = [float(np.max(np.abs(a - b))) for a, b in zip(cont, ref, strict=True)]
+    assert float(np.ptp(ref[1])) > 40.0  # the pump loop really moved
+    for k in (0, 1):  # T_e, omega_p
+        assert errs[10][k] < 0.35 * errs[2][k], errs
+    assert errs[10][0] < 4e-4 and errs[10][1] < 0.4, errs
+
+
+@pytest.mark.slow
+def test_continuous_printed_gains_step_is_converged_and_trusted():
+    """The printed gains (15 us pump loop) with noise: two implicit-euler-ls steps per 5 ms
+    sample agree with eight, and the run is sound (trusted: the check compares the same closed
+    loop at twice the sub-steps)."""
+    sc = jc.shorten(jc.get_scenario("paper-fig3"), 2.0)
+    a = _paper_run("continuous", scenario=sc, noise=True)
+    b = _paper_run("continuous", scenario=sc, noise=True, substeps=8)
+    assert bool(a.sound) and bool(b.sound)
+    wp = np.asarray(a.state.omega_p)
+    assert wp.min() > 30.0  # no chatter: the pump holds omega_po = 35 rad/s
+    np.testing.assert_allclose(wp, np.asarray(b.state.omega_p), atol=0.05)
+    np.testing.assert_allclose(np.asarray(a.T_e), np.asarray(b.T_e), atol=1e-4)
+
+
+def test_cli_control_flag_and_gain_file_sim_table(tmp_path, capsys):
+    """``--control`` is refused with one line when unknown; a gain file's ``sim`` table sets
+    the mode and ``--control`` wins over it; an unknown ``sim`` field names the file."""
+    import argparse
+    import json
+
+    from jaxcool.cli import _control, main
+    from jaxcool.setup import load_gains_file
+
+    with pytest.raises(SystemExit) as e:
+        main(["simulate", "--control", "digital", "--out", str(tmp_path / "o")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert "--control" in err and "continuous" in err and len(err.splitlines()) == 1
+    f = tmp_path / "g.json"
+    f.write_text(json.dumps({"controller": "backstepping-paper", "sim": {"control": "continuous"},
+                             "gains": {"K_p": 20.0}}))
+    sim = load_gains_file(f).sim
+    assert _control(argparse.Namespace(control=None), sim) == {"control": "continuous"}
+    assert _control(argparse.Namespace(control="sampled"), sim) == {"control": "sampled"}
+    f.write_text(json.dumps({"gains": {"K_p": 20.0}, "sim": {"mode": "continuous"}}))
+    with pytest.raises(ValueError, match=r"g.json: sim: unknown field\(s\) mode; valid: .*control"):
+        load_gains_file(f)
+
+
+def test_bundled_fig3_gains_load_for_their_controller():
+    from jaxcool.reproduce import FIG3_GAINS, bundled_gains
+    from jaxcool.setup import resolve_gains
+
+    f = bundled_gains(FIG3_GAINS)
+    assert (f.controller, f.plant, f.sim) == ("backstepping-paper", "paper",
+                                              {"control": "continuous"})
+    resolve_gains(jc.get_controller(f.controller), f.gains)  # names and signs valid
