@@ -8,9 +8,11 @@ saturated motor (~20 rad/s in 2.5 ms), overshoots the band into the other clip a
 there: the pump chattered between -60 and +35 rad/s. Here each Newton direction is followed
 by a fixed-cost backtracking search: the residual dz - h F(z + dz) is evaluated at the step
 lengths 1, 1/2, ..., 2^-(_LS_STEPS - 1) at once (vmap) and the smallest is kept, so the first
-iteration lands in the band and the next are Newton steps on its linear piece. The residual
-dz - h F(z + dz) has slope >= 1 on a monotone loop, so the search always finds a decrease.
-Order 1, L-stable; arguments and the energy split as ``rosenbrock_euler_steps``.
+iteration lands in the band and the next are Newton steps on its linear piece. On a scalar
+loop whose rate falls with the state the residual has slope >= 1, so a short enough step
+along the Newton direction always decreases it; on the coupled state the search is a
+heuristic, and the trust check (the same step at twice the sub-steps) says when it was not
+enough. Order 1, L-stable; arguments and the energy split as ``rosenbrock_euler_steps``.
 """
 
 from __future__ import annotations

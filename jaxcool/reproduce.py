@@ -289,6 +289,14 @@ def study_fig3(out: Path, opts: Options | None = None) -> tuple[list[str], dict[
              for p in ("hydraulic", "hydraulic/eq2") for w in (w_hyd, 150.0)}  # fmt: skip
     lo, hi = (f"{w_hyd:.0f}", "150")
     gains_txt = ", ".join(f"{k} = {v:g}" for k, v in f.gains.items())
+    # The proportional thermal layer's offset in the peak phase (docs/backstepping-paper.md
+    # §12): K_e |eta_e| = Q_in - M1 omega_po Delta at equilibrium, Delta = T_e - T_r.
+    t, qin = first["t"], first["Q_in"]
+    late = (qin == q_max) & (t > t[i_max] + 300.0)
+    K_e = f.gains.get("K_e", printed["K_e"])
+    T_e, T_r = _window(first["T_e"], late, "mean"), _window(first["T_r"], late, "mean")
+    offset = (q_max - bench.M1 * float(resolve("paper", "backstepping-paper", scenario="paper-fig3")
+                                          .params.omega_po) * (T_e - T_r)) / K_e
     lines = [
         "## Sec. 5.1 / Fig. 3: load and ram-air cycle", "",
         "Scenario `paper-fig3` (profiles reconstructed, see its docstring), 2500 s, measured "
@@ -304,6 +312,15 @@ def study_fig3(out: Path, opts: Options | None = None) -> tuple[list[str], dict[
         f"| run | control | abs(eta_ess) [K] | max pump speed after 300 s [rad/s] | T_r "
         f"excursion after the drops at 1000 / 1700 s [K] (spike: >= {SPIKE_K:g} K) | samples "
         "at a limit | sound |", "|---|---|---|---|---|---|---|", *rows, "",
+        f"**Why the bundled gains miss abs(eta_ess):** the law's thermal layer is proportional. "
+        f"While T_e > T_ed it asks the pump for omega_po + K_e abs(eta_e) / (M1 Delta), and at "
+        f"equilibrium the pump carries Q_in across Delta = T_e - T_r, so K_e abs(eta_e) = "
+        f"Q_in - M1 omega_po Delta. In the {q_max / 1e3:.0f} kW phase the first run has "
+        f"T_e = {T_e:.2f} K, T_r = {T_r:.2f} K: that predicts an offset of {offset:.2f} K, and "
+        f"T_e - T_ed is {T_e - T_ed:.2f} K. Raising K_e = K_r shrinks it until the load steps' "
+        "transients and the fan's limit dominate; no gain set measured was both trusted and "
+        "within 0.5 K (docs/backstepping-paper.md §12 lists them). The 5 ms sampled law misses "
+        "for another reason: its 15 us pump loop chatters between the valve limits.", "",
         f"**The pump speed is a miss of the model, not of the gains.** At equilibrium the pump "
         f"carries Q_in across Delta = T_e - T_r (eq. 1), and eq. (2) rejects "
         f"M2 omega_f (T_e - T_inf) whatever the coolant flow: pump flow does not change the "

@@ -141,3 +141,17 @@ def test_bundled_fig3_gains_load_for_their_controller():
     assert (f.controller, f.plant, f.sim) == ("backstepping-paper", "paper",
                                               {"control": "continuous"})
     resolve_gains(jc.get_controller(f.controller), f.gains)  # names and signs valid
+
+
+def test_steady_engine_temperature_and_pump_flow():
+    """Fig. 3's pump-speed explanation: under eq. (2) the equilibrium T_e is
+    T_inf + (Q_in - Q_o)/(M2 omega_f) whatever the pump speed; on the bounded (NTU) radiator a
+    faster pump lowers it."""
+    from jaxcool.reproduce import steady_T_e
+
+    p = jc.bench()
+    expected = 300.0 + (24e3 - 15e3) / (p.M2 * 150.0)
+    for w in (40.0, 150.0):
+        assert abs(steady_T_e("hydraulic/eq2", w, 150.0, 24e3, 15e3) - expected) < 1e-9
+    assert steady_T_e("hydraulic", 150.0, 150.0, 24e3, 15e3) < \
+        steady_T_e("hydraulic", 40.0, 150.0, 24e3, 15e3) - 1.0
