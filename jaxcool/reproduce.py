@@ -139,6 +139,7 @@ def study_table3(out: Path, opts: Options | None = None) -> tuple[list[str], dic
     by_pow = sorted(runs, key=lambda k: runs[k]["metrics"]["p_sys_W"])
     lm, bm, hm = lit["metrics"], lit_b["metrics"], lit_h["metrics"]
     sm, b0 = same["metrics"], runs["backstepping"]["metrics"]
+    pid_w = runs["pid"]["metrics"]["p_sys_W"]
     w_po = float(resolve(scenario="paper-test2").params.omega_po)
     lines = [
         "## Test two: Fig. 5 and Table 3", "",
@@ -146,8 +147,9 @@ def study_table3(out: Path, opts: Options | None = None) -> tuple[list[str], dic
         "T_ed = 322 + 2 sin(pi t/150) K, 600 s, measured after 150 s).", "",
         "| controller | paper abs(eta_ess) [K] | ours [K] | verdict | paper P_sys [W] | ours [W] "
         "| verdict (±15 %) |", "|---|---|---|---|---|---|---|", *rows, "",
-        "The P_sys verdict is not an independent check: the fan's damping B_mf is not legible in "
-        "the paper and was chosen so that the bench steady state lands near Table 3's 165 W "
+        "The P_sys verdict is not an independent check: every unit reading of the printed fan "
+        "damping B_mf gives over 1 kW of friction, so B_mf was chosen so that the bench "
+        "steady state lands near Table 3's 165 W "
         "(`docs/parameters.md`, B_mf), so agreement within ±15 % holds by construction, and a "
         "miss says how far a controller's operating point moved from that steady state.", "",
         f"The PID and PWM hold the pump at {w_pid:g} rad/s; backstepping runs it at the "
@@ -155,7 +157,11 @@ def study_table3(out: Path, opts: Options | None = None) -> tuple[list[str], dic
         "partly a comparison of pump speeds. Backstepping with omega_po = "
         f"{w_pid:g} rad/s (the same pump floor as the PID): abs(eta_ess) {_fmt(sm['eta_ess_K'])} K, "
         f"P_sys {_fmt(sm['p_sys_W'])} W, against {_fmt(b0['eta_ess_K'])} K and "
-        f"{_fmt(b0['p_sys_W'])} W at omega_po = {w_po:g} rad/s.", "",
+        f"{_fmt(b0['p_sys_W'])} W at omega_po = {w_po:g} rad/s; at the same pump floor its "
+        f"power is {'above' if sm['p_sys_W'] > pid_w else 'below'} the PID's "
+        f"{_fmt(pid_w)} W, so its place in the power ordering "
+        f"{'comes from its slower pump' if sm['p_sys_W'] > pid_w else 'does not depend on the pump floor'}.",
+        "",
         f"Ordering by tracking error, best first: ours {by_err}, paper "
         "['backstepping', 'pid', 'pwm']. By power, lowest first: ours "
         f"{by_pow}, paper ['pwm', 'pid', 'backstepping'].", "",
