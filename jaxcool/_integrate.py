@@ -8,6 +8,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from ._implicit_ls import implicit_euler_ls_steps
 from ._stiff import exp_euler_steps, implicit_euler_steps, ros2_steps, rosenbrock_euler_steps
 
 _tm = jax.tree_util.tree_map
@@ -59,9 +60,11 @@ SOLVERS: dict[str, Callable[..., Any]] = {
     "ros2": ros2_steps,
     "exp-euler": exp_euler_steps,
     "implicit-euler": implicit_euler_steps,
+    "implicit-euler-ls": implicit_euler_ls_steps,
 }
 #: Stability limit of each explicit solver on a real negative mode: |lambda dt| below it
 #: (RK4: |R(z)| = 1 at z = -2.785). ``simulate`` flags a run whose sub-step puts the plant's
 #: ``stiffest_rate`` past it (docs/solvers.md §4).
 STABILITY_LIMIT: dict[str, float] = {"rk4": 2.785}
-PLANT_AWARE: frozenset[str] = frozenset({"rosenbrock-euler", "ros2", "exp-euler", "implicit-euler"})
+PLANT_AWARE: frozenset[str] = frozenset({"rosenbrock-euler", "ros2", "exp-euler", "implicit-euler",
+                                         "implicit-euler-ls"})
