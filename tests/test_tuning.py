@@ -198,6 +198,7 @@ def _lbfgs_cfg(**options):
     return parse_config(data)
 
 
+@pytest.mark.slow  # 220-390 s on 2 cores (compile of the line search); the gradient test below stays
 def test_lbfgs_decreases_the_cost_and_resumes_identically(tmp_path):
     """L-BFGS with its zoom line search, two starts as one vmapped batch: the tuned cost is
     below the initial one on the fixed evaluation key, every accepted step's line-search step

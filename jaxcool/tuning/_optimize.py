@@ -128,8 +128,10 @@ def make_step(problem: Problem, opt: optax.GradientTransformation, mode: str,
                 return opt.update(g_r, s_r, th_r, value=J_r, grad=g_r,
                                   value_fn=cost_function(problem, mode, w_r, key, data))  # fmt: skip
 
-            updates, new_opt = jax.vmap(update)(g_safe, state.opt_state, state.theta,
-                                                jnp.where(ok, J, 0.0), weights)  # fmt: skip
+            # lax.map, not vmap: under vmap the line search's lax.cond branches both run (each
+            # a cost evaluation) and its while_loop runs until the slowest run is done.
+            updates, new_opt = jax.lax.map(lambda a: update(*a), (
+                g_safe, state.opt_state, state.theta, jnp.where(ok, J, 0.0), weights))  # fmt: skip
             info["lr"] = optax.tree.get(new_opt, "learning_rate")
         else:
             updates, new_opt = jax.vmap(opt.update)(g_safe, state.opt_state, state.theta)
