@@ -60,7 +60,8 @@ def hand_steady_state(p, Q_in=12e3, T_inf=300.0, X_p=0.113, X_f=0.49, radiator="
 
 @pytest.mark.parametrize("plant,radiator,load", [
     ("hydraulic", "ntu", None),  # the bench default: bounded radiator, fan-law loads
-    ("hydraulic/eq2", "paper", "constant"),  # the paper's eq. (2) and constant torques
+    pytest.param("hydraulic/eq2", "paper", "constant",  # the paper's eq. (2) and constant torques
+                 marks=pytest.mark.slow),  # ~95 s; the default plant's case stays in the default run
 ])  # fmt: skip
 def test_bench_steady_state_matches_hand_calculation(plant, radiator, load):
     p = jc.bench() if load is None else jc.constant_loads(jc.bench())
@@ -84,7 +85,10 @@ def test_bench_steady_state_matches_hand_calculation(plant, radiator, load):
     assert abs(float(m["p_sys_settled_W"]) - P_hyd) / P_hyd < 2e-3
 
 
-@pytest.mark.parametrize("plant", PLANTS)
+@pytest.mark.parametrize("plant", [
+    "paper", "hydraulic",
+    pytest.param("hydraulic+valves", marks=pytest.mark.slow),  # ~70 s; solvers cover it too
+])
 def test_finer_substep_changes_little_short(plant):
     """A 4x finer sub-step changes T_e by < 1e-4 K and pressures by < 0.1 %, on paper-fig3's
     load and ram-air cycle compressed 50x in time (every step of Q_in and Q_o in 50 s, so the

@@ -104,6 +104,7 @@ def test_no_recompile_with_new_values():
     assert jc.simulate._cache_size() == n0
 
 
+@pytest.mark.slow  # ~115 s; test_solvers.py::test_float32_within_0p05_K_of_float64 stays in the default run
 def test_float32_tracks_float64_on_paper_test2():
     """A float32 run of paper-test2 (noise off) stays within 0.05 K of the float64 run."""
     p = jc.bench()

@@ -177,6 +177,7 @@ def _errors_pair(ctrl, scenario, solver, m, config="default"):
 CASES = [("backstepping", "paper-test2"), ("pid", "cold-start")]
 
 
+@pytest.mark.slow  # 65-80 s per case; the stability bound and blow-up tests stay in the default run
 @pytest.mark.parametrize("ctrl, scenario", CASES)
 def test_rosenbrock_euler_misses_the_speed_target_with_noise(ctrl, scenario):
     """rosenbrock-euler at 2 steps per sample against RK4-40 on the default hydraulic plant,
@@ -206,6 +207,7 @@ def test_rosenbrock_euler_misses_the_speed_target_with_noise(ctrl, scenario):
         assert float(tr.trust_motoring[0]) > 1.0 and not bool(tr.motoring_resolved[0])
 
 
+@pytest.mark.slow  # 40-80 s per case; implicit-euler at two steps on the default plant stays
 @pytest.mark.parametrize("ctrl, scenario, config", [
     pytest.param("backstepping", "paper-test2", "paper", id="backstepping-paper-test2"),
     pytest.param("pid", "cold-start", "default", id="pid-cold-start"),
@@ -308,6 +310,7 @@ def _tuning_gradient(solver, m):
             for i, c in enumerate(("default", "old-valves"))}  # fmt: skip
 
 
+@pytest.mark.slow  # 90-150 s per case; test_gradient_finite_and_matches_central_differences stays
 @pytest.mark.parametrize("solver, m, config", [
     pytest.param("rk4", 20, "old-valves", id="rk4-20"),
     pytest.param("implicit-euler", 2, "default", id="implicit-euler-2"),

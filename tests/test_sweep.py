@@ -163,6 +163,7 @@ SHARDED = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow  # ~90 s; test_sharded_over_4_devices_equals_one_device stays in the default run
 def test_cli_sweep_uses_one_cpu_device_per_core(tmp_path):
     """A fresh `jaxcool sweep` process on CPU shards over one host device per core (XLA runs a
     vmapped batch on about one core per device); XLA_FLAGS, when it sets the count, wins."""

@@ -70,7 +70,8 @@ def _fd_check(prob, data, w, h=1e-5):
     # the loop runs away (eq. 14), and at 2 s of paper-fig3 a switch of the law inside the
     # difference interval gives FD -460 against AD 3.8e5; at 10 s the gradients reach 1e19.
     ("backstepping-paper", "paper", ("K_e", "K_p", "K_f"), "paper-fig3", 1.0, 1e-5),
-    ("backstepping-paper", "paper", ("K_e", "K_r", "K_p"), "paper-test2", 0.5, 1e-5),
+    pytest.param("backstepping-paper", "paper", ("K_e", "K_r", "K_p"), "paper-test2", 0.5, 1e-5,
+                 marks=pytest.mark.slow),  # ~120 s; the same law's fig3 case stays in the default run
     ("backstepping", "hydraulic", ("K_e", "K_r", "K_p", "K_f", "K_Pp", "K_Pf"), "paper-test2",
      1.0, 1e-5),
 ])
@@ -213,6 +214,7 @@ def test_lbfgs_decreases_the_cost_and_resumes_identically(tmp_path):
     assert all(float(r["lr"]) > 0 for r in rows if r["accepted"] == "True")
 
 
+@pytest.mark.slow  # ~170 s (the line search's compile); the L-BFGS guard test stays in the default run
 def test_lbfgs_cost_function_gradient_is_the_tuners_gradient():
     """The cost function the line search differentiates (a custom VJP carrying the forward
     sensitivities) has the gradient of ``value_and_grad`` in both modes."""
