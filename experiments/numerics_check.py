@@ -1,4 +1,4 @@
-"""Reproduces the numerical figures quoted for the simulator (issue 2 closing note, README).
+"""Reproduces the numerical figures quoted for the simulator (README).
 
     python experiments/numerics_check.py
 

@@ -1,4 +1,4 @@
-"""Optimisers at an equal wall-clock budget on one tuning cost (issue 14):
+"""Optimisers at an equal wall-clock budget on one tuning cost:
 
     python experiments/optimizer_comparison.py --budget 150 --out experiments/results/tuning
 
