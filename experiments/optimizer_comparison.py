@@ -74,17 +74,19 @@ def config(problem: str, optimizer: dict) -> dict:
 
 
 class Clock:
-    """Best-so-far trace against wall time since ``start``; ``over`` once the budget is spent."""
+    """Best-so-far trace against wall time since ``start``; ``over`` once the budget (seconds)
+    or ``max_evals`` (cost evaluations) is spent."""
 
-    def __init__(self, budget: float) -> None:
+    def __init__(self, budget: float, max_evals: float = np.inf) -> None:
         self.budget, self.trace, self.best_J, self.best_x, self.evals = budget, [], np.inf, None, 0
+        self.max_evals = max_evals
         self.t0 = time.perf_counter()
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0
 
     def over(self) -> bool:
-        return self.elapsed() >= self.budget
+        return self.elapsed() >= self.budget or self.evals >= self.max_evals
 
     def add(self, xs: np.ndarray, Js: np.ndarray, sims: float) -> None:
         self.evals += sims
@@ -124,10 +126,10 @@ def run_tuner(setup, budget: float) -> tuple[Clock, float]:
     return clock, compile_s
 
 
-def run_nelder_mead(f1, x0: np.ndarray, budget: float) -> Clock:
+def run_nelder_mead(f1, x0: np.ndarray, budget: float, max_evals: float = np.inf) -> Clock:
     import scipy.optimize as so
 
-    clock = Clock(budget)
+    clock = Clock(budget, max_evals)
 
     class Spent(Exception):
         pass
@@ -149,10 +151,10 @@ def run_nelder_mead(f1, x0: np.ndarray, budget: float) -> Clock:
     return clock
 
 
-def run_cma(fP, x0: np.ndarray, budget: float) -> Clock:
+def run_cma(fP, x0: np.ndarray, budget: float, max_evals: float = np.inf) -> Clock:
     import cma
 
-    clock = Clock(budget)
+    clock = Clock(budget, max_evals)
     es = cma.CMAEvolutionStrategy(list(x0), 0.5, {"popsize": POP, "seed": 1, "verbose": -9})
     while not clock.over() and not es.stop():
         xs = np.array(es.ask())
