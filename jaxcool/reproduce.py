@@ -24,6 +24,9 @@ from ._metrics import metrics, status
 from ._scenario import InitialState
 from ._signals import Command, Disturbance
 from ._simulate import simulate
+from ._verdict import TABLE3_PAPER, TABLE3_READING, orders, table3_row
+from ._verdict import fmt as _fmt
+from ._verdict import upper as _upper
 from .controllers import get_controller
 from .io.files import write_json
 from .io.outdir import write_text
@@ -33,11 +36,15 @@ from .setup import load_gains_file, resolve
 
 STUDIES = ("fig3", "test1", "test2", "table3")
 #: Closed-loop runs per study (the progress bar's length).
-RUNS = {"fig3": 3, "test1": 2, "test2": 7, "table3": 7}
+RUNS = {"fig3": 3, "test1": 2, "test2": 11, "table3": 11}
 #: The bundled gain files (``jaxcool simulate --gains FILE``), in the repository's tuning/gains.
 GAINS_DIR = Path(__file__).resolve().parent.parent / "tuning" / "gains"
 FIG3_GAINS = "paper-fig3-backstepping-paper.json"
 TEST1_GAINS = "paper-test1-backstepping.json"
+#: Table 3's tuned rows: each controller's bundled gains, all tuned on one cost and plant (the
+#: backstepping's are the vehicle tuning's, the file Test one uses; docs/tuning.md).
+TABLE3_GAINS = {"backstepping": TEST1_GAINS, "pid": "paper-test2-pid.json",
+                "pwm": "paper-test2-pwm.json"}  # fmt: skip
 
 
 @dataclasses.dataclass
@@ -58,11 +65,13 @@ class Options:
 
 def run_case(plant: str, controller: str, scenario: str, params: Any = None, gains: Any = None,
              seed: int = 0, opts: Options | None = None, control: str | None = None,
-             overrides: dict[str, float] | None = None) -> dict[str, Any]:  # fmt: skip
+             overrides: dict[str, float] | None = None,
+             setting: dict[str, float] | None = None) -> dict[str, Any]:  # fmt: skip
     """One closed-loop run; returns the saved signals (every 0.5 s) and the metrics.
     ``gains``: a gain pytree, or a dict of overrides of the controller's defaults;
     ``control``: this run's controller mode (None: ``opts.control``, else sampled);
-    ``overrides``: dotted-path parameter overrides."""
+    ``overrides``: dotted-path parameter overrides; ``setting``: the controller's own fields
+    (the PID's ``omega_pump``)."""
     opts = opts or Options()
     control = control or opts.control
     sim = {"save_every": 100, **({"solver": opts.solver} if opts.solver else {}),
@@ -76,6 +85,8 @@ def run_case(plant: str, controller: str, scenario: str, params: Any = None, gai
                  duration=opts.duration, settle=opts.settle, sim=sim,
                  names={"duration": "--duration"})  # fmt: skip
     opts.notices += [n for n in st.notices if n not in opts.notices]
+    if setting:
+        st = dataclasses.replace(st, controller=dataclasses.replace(st.controller, **setting))
     s, g = st.scenario, st.gains if gains is None or as_table else gains
     t0 = time.perf_counter()
     tr = jax.block_until_ready(simulate(st.plant, st.controller, _params.cast(st.params, np.float64),
@@ -100,29 +111,16 @@ def _window(x: np.ndarray, mask: np.ndarray, how: str) -> float:
     return float("nan") if v.size == 0 else float(getattr(np, how)(v))
 
 
-def _fmt(x: float) -> str:
-    return f"{x:.2f}" if abs(x) < 1e4 else f"{x:.3g}"
-
-
-def _upper(ours: float, bound: float) -> str:
-    return "meets" if ours <= bound else f"misses by {ours - bound:.2f} K"
-
-
-def _within(ours: float, paper: float, rel: float) -> str:
-    d = (ours - paper) / paper
-    return "within" if abs(d) <= rel else f"off by {100 * d:+.0f} %"
-
-
 def study_table3(out: Path, opts: Options | None = None) -> tuple[list[str], dict[str, Any]]:
-    """Fig. 5 / Table 3 on the hydraulic plant: backstepping (corrected), PID, PWM; and the
-    published law with the printed gains, literally."""
-    paper = {"backstepping": (0.7, 165.2), "pid": (1.2, 160.5), "pwm": (2.2, 127.9)}
-    runs = {name: run_case("hydraulic", name, "paper-test2", opts=opts) for name in paper}
-    rows = []
-    for name, (e, pw) in paper.items():
-        m = runs[name]["metrics"]
-        rows.append(f"| {name} | {e} | {_fmt(m['eta_ess_K'])} | {_upper(m['eta_ess_K'], e)} | "
-                    f"{pw} | {_fmt(m['p_sys_W'])} | {_within(m['p_sys_W'], pw, 0.15)} |")
+    """Fig. 5 / Table 3 on the hydraulic plant: backstepping (corrected), PID, PWM with their
+    default gains and tuned on one cost (``TABLE3_GAINS``); and the published law with the
+    printed gains, literally."""
+    runs = {name: run_case("hydraulic", name, "paper-test2", opts=opts) for name in TABLE3_PAPER}
+    files = {n: bundled_gains(f) for n, f in TABLE3_GAINS.items()}
+    tuned = {n: run_case("hydraulic", n, "paper-test2", gains=f.gains, opts=opts)
+             for n, f in files.items()}  # fmt: skip
+    rows = [table3_row(n, "default", runs[n]) for n in TABLE3_PAPER] + [
+        table3_row(n, f"tuned, `{TABLE3_GAINS[n]}`", tuned[n]) for n in TABLE3_PAPER]  # fmt: skip
     lit = run_case("paper", "backstepping-paper", "paper-test2", params=_params.paper_printed(),
                    opts=opts)  # fmt: skip
     lit_b = run_case("paper", "backstepping-paper", "paper-test2", opts=opts)
@@ -131,48 +129,63 @@ def study_table3(out: Path, opts: Options | None = None) -> tuple[list[str], dic
     w_pid = float(get_controller("pid").omega_pump)
     same = run_case("hydraulic", "backstepping", "paper-test2", gains={"omega_po": w_pid},
                     opts=opts)  # fmt: skip
+    # ... and the tuned PID with its pump held at the tuned backstepping's omega_po
+    w_bt = files["backstepping"].gains["omega_po"]
+    slow = run_case("hydraulic", "pid", "paper-test2", gains=files["pid"].gains, opts=opts,
+                    setting={"omega_pump": w_bt})  # fmt: skip
     plot_study(runs, out / "fig5_table3.png", "paper-test2 (Fig. 5, Table 3), hydraulic plant")
+    plot_study(tuned, out / "fig5_table3_tuned.png",
+               "paper-test2 (Fig. 5, Table 3), hydraulic plant, each controller tuned")
     plot_study({"published law (printed gains)": lit_h,
                 "corrected backstepping": runs["backstepping"]},
                out / "published_law_on_hydraulic.png",
-               "paper-test2 on the physical (hydraulic) plant: published pump/fan laws vs corrected")
-    by_err = sorted(runs, key=lambda k: runs[k]["metrics"]["eta_ess_K"])
-    by_pow = sorted(runs, key=lambda k: runs[k]["metrics"]["p_sys_W"])
+               "paper-test2 on the physical plant: published pump/fan laws vs corrected")
     lm, bm, hm = lit["metrics"], lit_b["metrics"], lit_h["metrics"]
     sm, b0 = same["metrics"], runs["backstepping"]["metrics"]
+    tm = {n: r["metrics"] for n, r in tuned.items()}
     pid_w = runs["pid"]["metrics"]["p_sys_W"]
     w_po = float(resolve(scenario="paper-test2").params.omega_po)
     lines = [
         "## Test two: Fig. 5 and Table 3", "",
         "Plant `hydraulic`, parameter set `bench`, scenario `paper-test2` (12 kW, parked, "
-        "T_ed = 322 + 2 sin(pi t/150) K, 600 s, measured after 150 s).", "",
-        "| controller | paper abs(eta_ess) [K] | ours [K] | verdict | paper P_sys [W] | ours [W] "
-        "| verdict (±15 %) |", "|---|---|---|---|---|---|---|", *rows, "",
-        "The P_sys verdict is not an independent check: every unit reading of the printed fan "
-        "damping B_mf gives over 1 kW of friction, so B_mf was chosen so that the bench "
-        "steady state lands near Table 3's 165 W "
-        "(`docs/parameters.md`, B_mf), so agreement within ±15 % holds by construction, and a "
-        "miss says how far a controller's operating point moved from that steady state.", "",
-        f"The PID and PWM hold the pump at {w_pid:g} rad/s; backstepping runs it at the "
-        f"scenario's omega_po = {w_po:g} rad/s and above. The power comparison is therefore "
-        "partly a comparison of pump speeds. Backstepping with omega_po = "
-        f"{w_pid:g} rad/s (the same pump floor as the PID): abs(eta_ess) {_fmt(sm['eta_ess_K'])} K, "
-        f"P_sys {_fmt(sm['p_sys_W'])} W, against {_fmt(b0['eta_ess_K'])} K and "
-        f"{_fmt(b0['p_sys_W'])} W at omega_po = {w_po:g} rad/s; at the same pump floor its "
-        f"power is {'above' if sm['p_sys_W'] > pid_w else 'below'} the PID's "
-        f"{_fmt(pid_w)} W, so its place in the power ordering "
-        f"{'comes from its slower pump' if sm['p_sys_W'] > pid_w else 'does not depend on the pump floor'}.",
-        "",
-        f"Ordering by tracking error, best first: ours {by_err}, paper "
-        "['backstepping', 'pid', 'pwm']. By power, lowest first: ours "
-        f"{by_pow}, paper ['pwm', 'pid', 'backstepping'].", "",
-        "What we can say about the differences (measured, not tuned): the backstepping "
-        "controller's thermal layer is proportional (u_e = K_e eta_e, K_e = K_r = 6000 W/K), so "
-        "it lags the sinusoidal set-point, and its fan target hits omega_f,max = 200 rad/s on "
-        "part of each period (see saturation in results.json); the PID integrates the error and "
-        "holds the pump at 62.8 rad/s, so it tracks better here, at more power. PWM's power "
-        "includes the fan's on/off acceleration. Tuning compares them on one cost (`jaxcool pareto`, `docs/tuning.md`); "
-        "the paper's ordering of errors is not reproduced with untuned gains.", "",
+        "T_ed = 322 + 2 sin(pi t/150) K, 600 s, measured after 150 s), sensor noise on, seed 0. "
+        "Each controller with its documented default gains, then tuned: all three on one cost "
+        "(settled RMS and soft peak of eta_e over 0.35 K, plus 3 P_sys / 206.6 W, valve and "
+        "target-excess terms), plant and 240 s cut of this scenario, averaged over a 2.5 and "
+        "5 s temperature lag and the fan valve's flow gain at 0.8 and 1.2 of the bench "
+        "(docs/tuning.md, \"Tuning the Table 3 baselines\"). One tuned row: `jaxcool simulate "
+        "--scenario paper-test2 --gains tuning/gains/FILE`.", "",
+        "| controller | gains | paper abs(eta_ess) [K] | ours [K] | verdict | paper P_sys [W] "
+        "| ours [W] | verdict (±15 %, by construction: below) | ours: pump / fan [W] | mean "
+        "T_e - T_ed [K] | fan speed, mean ± sd [rad/s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|", *rows, "",
+        "The last two columns are over the settled window (t >= 150 s).", "",
+        "**The P_sys verdict holds by construction.** It is not an independent check: every "
+        "unit reading of the printed fan damping B_mf gives over 1 kW of friction, so B_mf was "
+        "chosen so that the bench steady state lands near Table 3's 165 W "
+        "(`docs/parameters.md`, B_mf). Agreement within ±15 % is then built in, and a miss "
+        "says how far a controller's operating point moved from that steady state.", "",
+        f"Ordering with the default gains: {orders(runs)}.", "",
+        f"Ordering with each controller tuned: {orders(tuned)}.", "",
+        f"**Pump speeds.** The PID and PWM hold the pump at {w_pid:g} rad/s; backstepping runs "
+        f"it at omega_po and above ({w_po:g} rad/s, the scenario's, untuned; "
+        f"{w_bt:.1f} rad/s tuned). The power comparison is therefore partly a comparison of "
+        f"pump speeds: the pump column above. Default gains: backstepping with omega_po = "
+        f"{w_pid:g} rad/s gives abs(eta_ess) {_fmt(sm['eta_ess_K'])} K, P_sys "
+        f"{_fmt(sm['p_sys_W'])} W (pump {sm['p_pump_W']:.0f} W), against {_fmt(b0['eta_ess_K'])} K "
+        f"and {_fmt(b0['p_sys_W'])} W at {w_po:g} rad/s, "
+        f"{'above' if sm['p_sys_W'] > pid_w else 'below'} the default PID's {_fmt(pid_w)} W. "
+        f"Tuned: the tuned PID with its pump held at the tuned backstepping's {w_bt:.1f} rad/s "
+        f"gives abs(eta_ess) {_fmt(slow['metrics']['eta_ess_K'])} K, P_sys "
+        f"{_fmt(slow['metrics']['p_sys_W'])} W (pump {slow['metrics']['p_pump_W']:.0f} W, fan "
+        f"{slow['metrics']['p_fan_W']:.0f} W), against {_fmt(tm['pid']['eta_ess_K'])} K and "
+        f"{_fmt(tm['pid']['p_sys_W'])} W at {w_pid:g} rad/s; the tuned backstepping: "
+        f"{_fmt(tm['backstepping']['eta_ess_K'])} K, {_fmt(tm['backstepping']['p_sys_W'])} W. "
+        "The slower pump alone " + ("does not give the PID the backstepping's power: its fan "
+        "makes up for the cooler radiator (gains tuned at the faster pump)."
+        if slow["metrics"]["p_sys_W"] > tm["backstepping"]["p_sys_W"] else
+        "gives the PID the backstepping's power or less."),
+        "", *TABLE3_READING, "",
         "### The printed gains tried literally (`backstepping-paper`, K = 1500, 1500, 2000, 2500)",
         "", "| plant | parameters | abs(eta_ess) [K] | P_sys [W] | sound |", "|---|---|---|---|---|",
         f"| paper | paper-printed | {_fmt(lm['eta_ess_K'])} | {_fmt(lm['p_sys_W'])} | "
@@ -192,10 +205,14 @@ def study_table3(out: Path, opts: Options | None = None) -> tuple[list[str], dic
         "",
         "![published law on the physical plant](published_law_on_hydraulic.png)", "",
         "![Fig. 5 / Table 3](fig5_table3.png)", "",
+        "![Fig. 5 / Table 3, tuned](fig5_table3_tuned.png)", "",
     ]  # fmt: skip
     res = {k: {"metrics": v["metrics"], "sound": v["sound"]} for k, v in runs.items()}
+    res["tuned"] = {k: {"metrics": v["metrics"], "sound": v["sound"], "gains": TABLE3_GAINS[k]}
+                    for k, v in tuned.items()}  # fmt: skip
     res["printed-gains"] = {"paper/paper-printed": lm, "paper/bench": bm, "hydraulic/bench": hm}
     res[f"backstepping omega_po={w_pid:g}"] = {"metrics": sm, "sound": same["sound"]}
+    res[f"tuned pid omega_pump={w_bt:g}"] = {"metrics": slow["metrics"], "sound": slow["sound"]}
     return lines, res
 
 

@@ -89,3 +89,82 @@ def test_bundled_test1_gains_are_the_vehicle_tuning_and_load_for_their_controlle
                                                                         "hydraulic")
     assert f.gains == best.gains
     resolve_gains(jc.get_controller(f.controller), f.gains)
+
+
+#: Table 3's tuned baselines (`jaxcool reproduce table3`): file -> the config that made it.
+TABLE3_FILES = {"paper-test2-pid.json": "paper-test2-vehicle-pid.toml",
+                "paper-test2-pwm.json": "paper-test2-vehicle-pwm.toml"}
+
+
+@pytest.mark.parametrize("name", sorted(TABLE3_FILES))
+def test_table3_gains_load_through_the_gains_path_and_say_how_they_were_made(name):
+    """Each baseline's file loads as `simulate --gains` loads it, for the controller its config
+    tunes, with every tuned gain in it; it records the config, the command and the 600 s
+    paper-test2 metrics that reproduce's tuned row reports."""
+    from jaxcool.reproduce import GAINS_DIR, TABLE3_GAINS, bundled_gains
+    from jaxcool.setup import resolve_gains
+
+    f, doc = bundled_gains(name), json.loads((GAINS_DIR / name).read_text())
+    cfg = load_config(ROOT / "tuning" / TABLE3_FILES[name])
+    assert TABLE3_GAINS[cfg.controller] == name
+    assert (f.controller, f.plant) == (cfg.controller, cfg.plant)
+    assert set(cfg.tune) <= set(f.gains) and doc["tuning"]["config"] == f"tuning/{TABLE3_FILES[name]}"
+    resolve_gains(jc.get_controller(f.controller), f.gains)
+    # the same cost, cut and robustness average as the backstepping's vehicle tuning
+    vehicle = load_config(CFG)
+    assert cfg.cost == vehicle.cost and cfg.average_over == vehicle.average_over
+    assert [(s.name, s.duration, s.settle) for s in cfg.scenarios] == [
+        (s.name, s.duration, s.settle) for s in vehicle.scenarios]
+    assert {"eta_ess_K", "p_sys_W"} <= set(doc["paper_test2"]["metrics"])
+
+
+@pytest.mark.slow  # one 600 s run per file: ~1 min each on 2 shared cores
+@pytest.mark.parametrize("name", sorted(TABLE3_FILES))
+def test_table3_gains_rerun_their_recorded_metrics(name, tmp_path):
+    """`jaxcool simulate --scenario paper-test2 --gains tuning/gains/FILE` gives back the
+    metrics the file records."""
+    from jaxcool.cli import main
+    from jaxcool.reproduce import GAINS_DIR
+
+    doc = json.loads((GAINS_DIR / name).read_text())
+    rec = doc["paper_test2"]
+    assert rec["command"] == f"jaxcool simulate --scenario paper-test2 --gains tuning/gains/{name}"
+    assert main(["simulate", "--scenario", "paper-test2", "--gains", str(GAINS_DIR / name),
+                 "--out", str(tmp_path / "run"), "--no-progress"]) == 0
+    got = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    for k, v in rec["metrics"].items():
+        np.testing.assert_allclose(got[k], v, rtol=1e-6, atol=1e-12, err_msg=k)
+
+
+def test_reproduce_table3_runs_each_tuned_row_with_its_bundled_gains(tmp_path, monkeypatch):
+    """study_table3 runs every controller with its defaults and with its TABLE3_GAINS file
+    (the gains passed as that file holds them), and reports one row for each, with the
+    orderings of both sets; the closed loops themselves are stubbed (the full study is
+    `jaxcool reproduce table3`, ~10 min)."""
+    import jaxcool.reproduce as rp
+
+    calls = []
+
+    def fake_run(plant, controller, scenario, params=None, gains=None, opts=None, **kw):
+        calls.append((plant, controller, gains, kw.get("setting")))
+        i = len(calls)
+        m = {"eta_ess_K": 0.1 * i, "p_sys_W": 100.0 + i, "p_pump_W": 50.0, "p_fan_W": 50.0 + i}
+        t = np.arange(0.0, 600.0, 0.5)
+        return {"metrics": m, "sound": True, "t": t, "settle": 150.0, "T_e": 322.0 + 0 * t,
+                "T_ed": 322.0 + 0 * t, "omega_f": 150.0 + 0 * t}
+
+    monkeypatch.setattr(rp, "run_case", fake_run)
+    monkeypatch.setattr(rp, "plot_study", lambda *a, **k: None)
+    lines, res = rp.study_table3(tmp_path)
+    for name, file in rp.TABLE3_GAINS.items():
+        g = rp.bundled_gains(file).gains
+        assert ("hydraulic", name, g, None) in calls
+        assert ("hydraulic", name, None, None) in calls
+        assert sum(line.startswith(f"| {name} | tuned, `{file}` |") for line in lines) == 1
+        assert res["tuned"][name]["gains"] == file
+    w = rp.bundled_gains(rp.TABLE3_GAINS["backstepping"]).gains["omega_po"]
+    assert ("hydraulic", "pid", rp.bundled_gains(rp.TABLE3_GAINS["pid"]).gains,
+            {"omega_pump": w}) in calls
+    text = "\n".join(lines)
+    assert "Ordering with the default gains" in text and "Ordering with each controller tuned" in text
+    assert "by construction" in text
