@@ -165,6 +165,7 @@ def test_reproduce_table3_runs_each_tuned_row_with_its_bundled_gains(tmp_path, m
     w = rp.bundled_gains(rp.TABLE3_GAINS["backstepping"]).gains["omega_po"]
     assert ("hydraulic", "pid", rp.bundled_gains(rp.TABLE3_GAINS["pid"]).gains,
             {"omega_pump": w}) in calls
+    assert len(calls) == rp.RUNS["table3"]  # the progress bar's length
     text = "\n".join(lines)
     assert "Ordering with the default gains" in text and "Ordering with each controller tuned" in text
     assert "by construction" in text
