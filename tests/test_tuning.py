@@ -5,6 +5,7 @@ import csv
 import dataclasses
 import json
 import tomllib
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -498,3 +499,26 @@ def test_line_search_cost_is_infinite_where_the_run_is_not_sound():
     v, g = jax.value_and_grad(cost_function(prob, "forward", w, key, data))(th)  # the custom VJP
     assert float(v) == np.inf
     np.testing.assert_array_equal(np.asarray(g), 0.0)
+
+
+@pytest.mark.parametrize("name", ["paper-test2-vehicle.toml", "paper-fig3-backstepping.toml",
+                                  "paper-test2-pid.toml"])
+def test_written_config_reloads_to_the_same_config(tmp_path, name):
+    """The config.toml a tuning writes is itself a tuning config: loaded again it gives the same
+    resolved config (scenarios as [[scenario]], starts as [[gains.starts]], dotted
+    average_over keys quoted), so a user can rerun a run from its own record."""
+    from jaxcool.io.files import write_toml
+    from jaxcool.tuning import load_config
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "tuning" / name)
+    write_toml(tmp_path / "config.toml", cfg.to_dict())
+    again = load_config(tmp_path / "config.toml")
+    assert dataclasses.replace(again, source="") == dataclasses.replace(cfg, source="")
+
+
+def test_dumps_toml_writes_arrays_of_tables_and_quotes_keys():
+    from jaxcool.io.files import dumps_toml
+
+    data = {"a": {"x": 1, "sensor.tau_T": [2.5, 5.0]},
+            "s": [{"name": "p", "w": 1.0}, {"name": "q", "sub": {"k": 2}}]}
+    assert tomllib.loads(dumps_toml(data)) == data

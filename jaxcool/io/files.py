@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -69,19 +70,33 @@ def _toml_value(v: Any) -> str:
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 
+def _toml_key(k: str) -> str:
+    """A key as TOML writes it: bare where it may be, quoted otherwise (``"sensor.tau_T"`` is one
+    key, not a dotted path)."""
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
+
+
 def dumps_toml(data: dict[str, Any]) -> str:
-    """A minimal TOML writer for nested dicts of numbers, strings and lists."""
+    """A minimal TOML writer for nested dicts of numbers, strings and lists; a list of dicts is
+    an array of tables (``[[scenario]]``)."""
     lines: list[str] = []
 
-    def emit(table: dict[str, Any], prefix: str) -> None:
-        scalars = {k: v for k, v in table.items() if not isinstance(v, dict)}
-        subs = {k: v for k, v in table.items() if isinstance(v, dict)}
-        if prefix and scalars:
-            lines.append(f"\n[{prefix}]")
+    def is_tables(v: Any) -> bool:
+        return isinstance(v, (list, tuple)) and len(v) > 0 and all(isinstance(x, dict) for x in v)
+
+    def emit(table: dict[str, Any], prefix: str, header: str = "[{}]") -> None:
+        scalars = {k: v for k, v in table.items() if not isinstance(v, dict) and not is_tables(v)}
+        if prefix and (scalars or header != "[{}]"):
+            lines.append("\n" + header.format(prefix))
         for k, v in scalars.items():
-            lines.append(f"{k} = {_toml_value(v)}")
-        for k, v in subs.items():
-            emit(v, f"{prefix}.{k}" if prefix else k)
+            lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
+        for k, v in table.items():
+            name = f"{prefix}.{_toml_key(k)}" if prefix else _toml_key(k)
+            if isinstance(v, dict):
+                emit(v, name)
+            elif is_tables(v):
+                for item in v:
+                    emit(item, name, "[[{}]]")
 
     emit(data, "")
     text = "\n".join(lines).lstrip("\n") + "\n"

@@ -120,15 +120,16 @@ class TuneConfig:
         }  # fmt: skip
         if self.noise_sigma is not None:
             out["noise"]["sigma"] = self.noise_sigma
-        for i, s in enumerate(self.scenarios):
+        out["scenario"] = []
+        for s in self.scenarios:
             tab = {"name": s.name, "weight": s.weight}
             if s.duration is not None:
                 tab["duration"] = s.duration
             if s.settle is not None:
                 tab["settle"] = s.settle
-            out[f"scenario_{i}"] = tab
-        for i, st in enumerate(self.starts):
-            out["gains"][f"start_{i}"] = dict(st)
+            out["scenario"].append(tab)
+        if self.starts:
+            out["gains"]["starts"] = [dict(st) for st in self.starts]
         if self.lambdas:
             out["pareto"] = {"lambdas": list(self.lambdas)}
         return out
