@@ -16,6 +16,7 @@ import jaxcool as jc
 from jaxcool.cli import main
 from jaxcool.setup import PAPER_SENSORS, load_params, scenario_params
 from jaxcool.tuning import (
+    LR_LINEAR,
     ConfigError,
     CostWeights,
     Data,
@@ -522,3 +523,39 @@ def test_dumps_toml_writes_arrays_of_tables_and_quotes_keys():
     data = {"a": {"x": 1, "sensor.tau_T": [2.5, 5.0]},
             "s": [{"name": "p", "w": 1.0}, {"name": "q", "sub": {"k": 2}}]}
     assert tomllib.loads(dumps_toml(data)) == data
+
+
+@pytest.mark.parametrize("name", LR_LINEAR)
+def test_learning_rate_is_a_linear_factor_of_these_optimisers(name):
+    """For every optimiser in ``LR_LINEAR`` the update at rate lr is lr x the update at rate 1
+    (same gradients and parameters, a cosine schedule, clipping on): so the rate can be a
+    run-time factor of one compiled step."""
+    from jaxcool.tuning import OptimizerSpec, make_optimizer
+
+    opts = {lr: make_optimizer(OptimizerSpec(name, lr, "cosine", 6, 1.0, ())) for lr in (1.0, 0.3)}
+    rng = np.random.default_rng(0)
+    params = jnp.asarray(rng.normal(size=4))
+    states = {lr: o.init(params) for lr, o in opts.items()}
+    for _ in range(6):
+        g = jnp.asarray(rng.normal(size=4))
+        u = {}
+        for lr, o in opts.items():
+            u[lr], states[lr] = o.update(g, states[lr], params)
+        np.testing.assert_allclose(np.asarray(u[0.3]), 0.3 * np.asarray(u[1.0]), rtol=1e-12,
+                                   atol=1e-15)
+        params = params + u[1.0]
+
+
+def test_a_new_learning_rate_does_not_recompile_the_step(tmp_path):
+    """Two configs that differ only in learning_rate share one compiled step, and the rate
+    still acts: the first step's gains move in proportion to it (Adam's first update is
+    -lr * sign-like direction, the same at both rates)."""
+    s1 = build(_cfg(tmp_path, optimizer={"learning_rate": 0.3}))
+    s2 = build(_cfg(tmp_path, optimizer={"learning_rate": 0.15}))
+    assert s1.step.func is s2.step.func
+    moves = []
+    for s in (s1, s2):
+        state = iterate(s, initial_state(s), new_record(s), 1)
+        moves.append(np.asarray(state.theta - s.theta0))
+    assert s1.step.func._cache_size() == 1
+    np.testing.assert_allclose(moves[1], 0.5 * moves[0], rtol=1e-9)

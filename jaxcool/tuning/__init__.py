@@ -11,6 +11,7 @@ from ._cost import cost_terms as cost_terms
 from ._driver import finish as finish
 from ._driver import run_robust as run_robust
 from ._driver import run_tune as run_tune
+from ._optimize import LR_LINEAR as LR_LINEAR
 from ._optimize import OptimizerSpec as OptimizerSpec
 from ._optimize import evaluate as evaluate
 from ._optimize import make_optimizer as make_optimizer

@@ -44,10 +44,34 @@ class OptimizerSpec:
 
     @classmethod
     def of(cls, cfg: TuneConfig) -> OptimizerSpec:
+        """The compiled step's settings. For an optimiser whose update is linear in its learning
+        rate (``LR_LINEAR``) the spec holds a unit rate and the run's rate scales the update at
+        run time (``lr_scale``): configs that differ only in ``learning_rate`` share one
+        compiled step."""
         its = 0 if cfg.schedule == "constant" else cfg.iterations
-        return cls(cfg.optimizer, cfg.learning_rate, cfg.schedule, its, cfg.clip_norm,
+        lr = cfg.learning_rate
+        if lr is not None and cfg.optimizer in LR_LINEAR:
+            lr = 1.0
+        return cls(cfg.optimizer, lr, cfg.schedule, its, cfg.clip_norm,
                    tuple(sorted((k, tuple(v) if isinstance(v, list) else v)
                                 for k, v in cfg.optimizer_options.items())))  # fmt: skip
+
+
+#: optax optimisers whose update is ``learning_rate(count) * direction`` with a direction that
+#: does not depend on the rate (the rate is their last transformation): the rate can then be a
+#: run-time factor instead of a compiled constant (``tests/test_tuning.py`` checks the
+#: linearity of each). Others (a line search, Polyak steps, schedule-free averaging) keep it
+#: compiled in.
+LR_LINEAR = ("adam", "adamw", "adamax", "amsgrad", "nadam", "radam", "adabelief", "yogi",
+             "rmsprop", "adagrad", "sgd", "lion", "lamb", "novograd")  # fmt: skip
+
+
+def lr_scale(cfg: TuneConfig) -> float:
+    """The run-time factor of the updates of a step built from ``OptimizerSpec.of(cfg)``: the
+    config's learning rate where the spec holds a unit rate, else 1."""
+    if cfg.learning_rate is not None and cfg.optimizer in LR_LINEAR:
+        return float(cfg.learning_rate)
+    return 1.0
 
 
 def make_schedule(spec: OptimizerSpec) -> Any:
@@ -108,13 +132,16 @@ def init_state(opt: optax.GradientTransformation, theta0: Any) -> TuneState:
 
 def make_step(problem: Problem, opt: optax.GradientTransformation, mode: str,
               line_search: bool = False) -> Any:  # fmt: skip
-    """``step(state, weights, seed_key, data) -> (state, info)``, jitted. ``line_search``:
-    ``opt`` needs the value and the cost function (``value_fn``) at each update; ``info``
-    then holds the step length it chose (``lr``)."""
+    """``step(state, weights, seed_key, data, lr_scale=1.0) -> (state, info)``, jitted.
+    ``lr_scale`` (traced) multiplies every update: the learning rate of an optimiser built with a
+    unit rate (``OptimizerSpec.of``). ``line_search``: ``opt`` needs the value and the cost
+    function (``value_fn``) at each update; ``info`` then holds the step length it chose
+    (``lr``)."""
     vg = value_and_grad(problem, mode)
 
     @jax.jit
-    def step(state: TuneState, weights: Any, seed_key: Any, data: Data) -> tuple[TuneState, dict]:
+    def step(state: TuneState, weights: Any, seed_key: Any, data: Data,
+             lr_scale: Any = 1.0) -> tuple[TuneState, dict]:  # fmt: skip
         key = jax.random.fold_in(seed_key, state.iteration) if problem.resample else seed_key
         J, aux, g = jax.vmap(vg, in_axes=(0, 0, None, None))(state.theta, weights, key, data)
         ok = jnp.isfinite(J) & jnp.all(jnp.isfinite(g), axis=-1) & aux["finite"]
@@ -141,7 +168,7 @@ def make_step(problem: Problem, opt: optax.GradientTransformation, mode: str,
             info["lr"] = optax.tree.get(new_opt, "learning_rate")
         else:
             updates, new_opt = jax.vmap(opt.update)(g_safe, state.opt_state, state.theta)
-        cand = state.theta + state.scale[:, None] * updates
+        cand = state.theta + state.scale[:, None] * (lr_scale * updates)
 
         def pick(a: Any, b: Any) -> Any:
             return jnp.where(ok.reshape(ok.shape + (1,) * (a.ndim - 1)), a, b)

@@ -44,6 +44,7 @@ from ._optimize import (
     TuneState,
     evaluate,
     init_state,
+    lr_scale,
     make_optimizer,
     make_schedule,
     make_step,
@@ -238,6 +239,7 @@ def build(cfg: TuneConfig, lambdas: tuple[float, ...] | None = None, params: Any
         refs = initial_references(cfg, problem, data, theta0, weights_with(1.0, 1.0), refs)
     weights = weights_with(refs["e_ref_K"], refs["P_ref_W"])
     opt, step = _optimizer_and_step(problem, OptimizerSpec.of(cfg), problem.mode(cfg.gradient))
+    step = functools.partial(step, lr_scale=jnp.asarray(lr_scale(cfg), dtype))
     mode = problem.mode(cfg.gradient)
     return Setup(cfg=cfg, problem=problem, data=data, weights=weights, theta0=theta0,
                  runs=tuple(runs), mode=mode, seed_key=jax.random.PRNGKey(cfg.seed),
@@ -396,8 +398,9 @@ def iterate(setup: Setup, state: TuneState, record: dict[str, Any], until: int,
 
 
 def make_schedule_fn(setup: Setup) -> Callable[[int], float]:
-    s = make_schedule(OptimizerSpec.of(setup.cfg))
-    return (lambda i: float("nan")) if s is None else (lambda i: float(s(i)))
+    """The learning rate of step ``i`` as the history records it (NaN: the line search's)."""
+    s, f = make_schedule(OptimizerSpec.of(setup.cfg)), lr_scale(setup.cfg)
+    return (lambda i: float("nan")) if s is None else (lambda i: f * float(s(i)))
 
 
 def final_evaluation(setup: Setup, thetas: Any, key: Any) -> tuple[np.ndarray, dict[str, Any]]:
