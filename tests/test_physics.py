@@ -67,8 +67,8 @@ def test_ntu_radiator_pump_flow_matters_in_steady_state():
 def test_every_controller_meets_the_hardware_speed_limits(controller, gains):
     """On the hot-day tow (beyond the system's capacity) no controller drives a motor past its
     rating: the flow regulators cap every opening (before: the PID ran the fan at 310 rad/s).
-    30 s: every controller's fan passes 0.95 of its rating within 5 s (measured on 120 s runs),
-    so the spin-up, where a missing cap would let it overshoot, falls inside the window."""
+    30 s is enough: every controller's fan passes 0.95 of its rating inside the window (the
+    last assertion), so the spin-up, where a missing cap would let it overshoot, is checked."""
     st = resolve(controller=controller, scenario=TOW, duration=30.0, gains=gains,
                  sim={"noise": True, "save_every": 1})  # fmt: skip
     tr = jc.simulate(*st.loop, jax.random.PRNGKey(0), st.sim)
