@@ -5,6 +5,7 @@ import csv
 import dataclasses
 import json
 import tomllib
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -15,6 +16,7 @@ import jaxcool as jc
 from jaxcool.cli import main
 from jaxcool.setup import PAPER_SENSORS, load_params, scenario_params
 from jaxcool.tuning import (
+    LR_LINEAR,
     ConfigError,
     CostWeights,
     Data,
@@ -498,3 +500,62 @@ def test_line_search_cost_is_infinite_where_the_run_is_not_sound():
     v, g = jax.value_and_grad(cost_function(prob, "forward", w, key, data))(th)  # the custom VJP
     assert float(v) == np.inf
     np.testing.assert_array_equal(np.asarray(g), 0.0)
+
+
+@pytest.mark.parametrize("name", ["paper-test2-vehicle.toml", "paper-fig3-backstepping.toml",
+                                  "paper-test2-pid.toml"])
+def test_written_config_reloads_to_the_same_config(tmp_path, name):
+    """The config.toml a tuning writes is itself a tuning config: loaded again it gives the same
+    resolved config (scenarios as [[scenario]], starts as [[gains.starts]], dotted
+    average_over keys quoted), so a user can rerun a run from its own record."""
+    from jaxcool.io.files import write_toml
+    from jaxcool.tuning import load_config
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "tuning" / name)
+    write_toml(tmp_path / "config.toml", cfg.to_dict())
+    again = load_config(tmp_path / "config.toml")
+    assert dataclasses.replace(again, source="") == dataclasses.replace(cfg, source="")
+
+
+def test_dumps_toml_writes_arrays_of_tables_and_quotes_keys():
+    from jaxcool.io.files import dumps_toml
+
+    data = {"a": {"x": 1, "sensor.tau_T": [2.5, 5.0]},
+            "s": [{"name": "p", "w": 1.0}, {"name": "q", "sub": {"k": 2}}]}
+    assert tomllib.loads(dumps_toml(data)) == data
+
+
+@pytest.mark.parametrize("name", LR_LINEAR)
+def test_learning_rate_is_a_linear_factor_of_these_optimisers(name):
+    """For every optimiser in ``LR_LINEAR`` the update at rate lr is lr x the update at rate 1
+    (same gradients and parameters, a cosine schedule, clipping on): so the rate can be a
+    run-time factor of one compiled step."""
+    from jaxcool.tuning import OptimizerSpec, make_optimizer
+
+    opts = {lr: make_optimizer(OptimizerSpec(name, lr, "cosine", 6, 1.0, ())) for lr in (1.0, 0.3)}
+    rng = np.random.default_rng(0)
+    params = jnp.asarray(rng.normal(size=4))
+    states = {lr: o.init(params) for lr, o in opts.items()}
+    for _ in range(6):
+        g = jnp.asarray(rng.normal(size=4))
+        u = {}
+        for lr, o in opts.items():
+            u[lr], states[lr] = o.update(g, states[lr], params)
+        np.testing.assert_allclose(np.asarray(u[0.3]), 0.3 * np.asarray(u[1.0]), rtol=1e-12,
+                                   atol=1e-15)
+        params = params + u[1.0]
+
+
+def test_a_new_learning_rate_does_not_recompile_the_step(tmp_path):
+    """Two configs that differ only in learning_rate share one compiled step, and the rate
+    still acts: the first step's gains move in proportion to it (Adam's first update is
+    -lr * sign-like direction, the same at both rates)."""
+    s1 = build(_cfg(tmp_path, optimizer={"learning_rate": 0.3}))
+    s2 = build(_cfg(tmp_path, optimizer={"learning_rate": 0.15}))
+    assert s1.step.func is s2.step.func
+    moves = []
+    for s in (s1, s2):
+        state = iterate(s, initial_state(s), new_record(s), 1)
+        moves.append(np.asarray(state.theta - s.theta0))
+    assert s1.step.func._cache_size() == 1
+    np.testing.assert_allclose(moves[1], 0.5 * moves[0], rtol=1e-9)
