@@ -196,6 +196,8 @@ def test_valve_metrics_count_the_applied_openings():
     assert float(m["target_excess"]) == pytest.approx(ex.mean(), rel=1e-12)
 
 
+@pytest.mark.slow  # ~90-120 s (a 2-step tuning); the --gains rerun of a tuned file stays in the
+# default run (test_cli.py::test_gains_file_runs_the_tuned_controller, test_bundled_tuning.py)
 def test_tuned_set_points_land_in_best_gains_and_rerun(tmp_path):
     """A tuning of K_e and both set-points (references "initial": J = 1 + lambda at the
     start) writes them to best_gains.json; `--gains FILE`'s loader and the setup rerun them

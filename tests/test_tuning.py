@@ -70,7 +70,10 @@ def _fd_check(prob, data, w, h=1e-5):
     # wander by 1 % with the step), so it is held to the vector-wise bound. Longer horizons are no check:
     # the loop runs away (eq. 14), and at 2 s of paper-fig3 a switch of the law inside the
     # difference interval gives FD -460 against AD 3.8e5; at 10 s the gradients reach 1e19.
-    ("backstepping-paper", "paper", ("K_e", "K_p", "K_f"), "paper-fig3", 1.0, 1e-5),
+    # ~95-110 s (its reverse pass's compile): the corrected law's hydraulic case below stays in
+    # the default run; the published law's gradient is checked with -m slow
+    pytest.param("backstepping-paper", "paper", ("K_e", "K_p", "K_f"), "paper-fig3", 1.0, 1e-5,
+                 marks=pytest.mark.slow),
     pytest.param("backstepping-paper", "paper", ("K_e", "K_r", "K_p"), "paper-test2", 0.5, 1e-5,
                  marks=pytest.mark.slow),  # ~120 s; the same law's fig3 case stays in the default run
     ("backstepping", "hydraulic", ("K_e", "K_r", "K_p", "K_f", "K_Pp", "K_Pf"), "paper-test2",
@@ -441,7 +444,12 @@ def test_average_over_errors_name_the_field(average_over, match):
         build(parse_config(data))
 
 
-@pytest.mark.parametrize("mode", ["forward", "reverse"])
+@pytest.mark.parametrize("mode", [
+    "forward",
+    # ~100 s (its reverse pass's compile); the forward case (the tuner's mode for few gains)
+    # stays in the default run
+    pytest.param("reverse", marks=pytest.mark.slow),
+])
 def test_a_failed_sample_does_not_poison_the_robust_gradient(mode):
     """A batch where some sampled plants blow up (a bulk modulus far past RK4's limit): those
     samples cost the constant failure penalty, and J and its gradient stay finite, equal to
