@@ -2,6 +2,7 @@
 
     python benchmarks/revision_throughput.py 5b1a8cc HEAD --horizon 10 --batch 64
     python benchmarks/revision_throughput.py HEAD --plant hydraulic/eq2   # the paper's radiator
+    python benchmarks/revision_throughput.py HEAD --set sensor.sigma_P=0 --no-trust-check
 
 For each revision, its ``jaxcool`` package (``git archive``) runs the same loop: the first
 ``--horizon`` seconds of paper-test2, the ``--plant`` (default hydraulic), backstepping with its default gains,
@@ -31,10 +32,12 @@ import jax
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp
 import jaxcool as jc
-H, B, name = float(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+H, B, name, sets, trust = float(sys.argv[1]), int(sys.argv[2]), sys.argv[3], json.loads(sys.argv[4]), sys.argv[5] == "1"
 sc = dataclasses.replace(jc.get_scenario("paper-test2"), duration=H)
 plant, ctrl = jc.get_plant(name), jc.get_controller("backstepping")
-p, g, cfg = jc.bench(), ctrl.default_gains(), jc.SimConfig(noise=True)
+p = jc.with_overrides(jc.bench(), sets) if sets else jc.bench()
+g = ctrl.default_gains()
+cfg = jc.SimConfig(noise=True) if trust else jc.SimConfig(noise=True, trust_check=False)
 pb = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x), (B,) + jnp.shape(x)), p)
 keys = jax.random.split(jax.random.PRNGKey(0), B)
 def run(pb, g, keys):
@@ -53,7 +56,7 @@ print(json.dumps({"compile_s": compile_s, "run_s": best, "samples_per_s": B * n 
 """
 
 
-def measure(rev: str, horizon: float, batch: int, plant: str) -> dict:
+def measure(rev: str, horizon: float, batch: int, plant: str, sets: dict, trust: bool) -> dict:
     sha = subprocess.run(["git", "rev-parse", "--short", rev], cwd=ROOT, check=True,
                          capture_output=True, text=True).stdout.strip()  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
@@ -62,7 +65,8 @@ def measure(rev: str, horizon: float, batch: int, plant: str) -> dict:
         with tarfile.open(tar) as t:
             t.extractall(tmp, filter="data")
         env = {**os.environ, "PYTHONPATH": tmp, "JAX_COMPILATION_CACHE_DIR": ""}
-        out = subprocess.run([sys.executable, "-c", CHILD, str(horizon), str(batch), plant], env=env,
+        out = subprocess.run([sys.executable, "-c", CHILD, str(horizon), str(batch), plant,
+                              json.dumps(sets), "1" if trust else "0"], env=env,
                              cwd=tmp, check=True, capture_output=True, text=True).stdout  # fmt: skip
     return {"revision": sha, **json.loads(out.strip().splitlines()[-1])}
 
@@ -73,8 +77,14 @@ def main() -> None:
     ap.add_argument("--horizon", type=float, default=10.0, help="seconds of paper-test2")
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--plant", default="hydraulic", help="a plant name of every revision")
+    ap.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                    help="a parameter override (jaxcool.with_overrides; revisions that have it)")
+    ap.add_argument("--no-trust-check", action="store_true",
+                    help="SimConfig(trust_check=False) (revisions that have it)")
     a = ap.parse_args()
-    rows = [measure(r, a.horizon, a.batch, a.plant) for r in a.revisions]
+    sets = {k: float(v) for k, v in (x.split("=", 1) for x in a.set)}
+    rows = [measure(r, a.horizon, a.batch, a.plant, sets, not a.no_trust_check)
+            for r in a.revisions]  # fmt: skip
     print("| revision | compile [s] | run [s] | samples/s | s per 600 s trajectory | mean P_sys [W] |")
     print("|---|---|---|---|---|---|")
     for r in rows:
