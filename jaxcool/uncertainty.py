@@ -247,14 +247,18 @@ CONTROLLER_MODELS = ("nominal", "plant")
 
 
 def sample(spec: UncertaintySpec, nominal_params: PlantParams, nominal_scenario: Scenario,
-           key: Any, indices: Any, noise_sigma: float = PAPER_NOISE_SIGMA) -> Samples:  # fmt: skip
+           key: Any, indices: Any, noise_sigma: float = PAPER_NOISE_SIGMA,
+           mirror: bool = False) -> Samples:  # fmt: skip
     """Draw the samples ``indices`` (integers, shape (B,)) of ``spec`` around the nominals.
 
-    Pure JAX and jitted (``spec`` and ``noise_sigma`` are static; call it inside jit, vmap or
-    with sharded ``indices``): sample i comes from ``jax.random.fold_in(key, i)`` alone, so it
-    is the same in any batch, chunk or device layout. The dtype follows ``nominal_params``.
-    With concrete nominals ``check_spec`` runs first. ``noise_sigma`` is the nominal sensor
-    sigma that ``noise.sigma`` scales (``SimConfig.noise_sigma``).
+    Pure JAX and jitted (``spec``, ``noise_sigma`` and ``mirror`` are static; call it inside
+    jit, vmap or with sharded ``indices``): sample i comes from ``jax.random.fold_in(key, i)``
+    alone, so it is the same in any batch, chunk or device layout. The dtype follows
+    ``nominal_params``. With concrete nominals ``check_spec`` runs first. ``noise_sigma`` is
+    the nominal sensor sigma that ``noise.sigma`` scales (``SimConfig.noise_sigma``).
+    ``mirror``: the antithetic twin of each sample, every standard draw negated (u -> -u on
+    [-1, 1], z -> -z truncated symmetrically), so it has the same distribution and lies on the
+    other side of each entry's centre.
 
     **Returns:** a ``Samples`` batch: leading axis B on every leaf.
 
@@ -266,12 +270,13 @@ def sample(spec: UncertaintySpec, nominal_params: PlantParams, nominal_scenario:
     """
     if _concrete((nominal_params, nominal_scenario)):
         check_spec(spec, nominal_params, nominal_scenario, noise_sigma)
-    return draw(spec, nominal_params, nominal_scenario, key, jnp.asarray(indices), noise_sigma)
+    return draw(spec, nominal_params, nominal_scenario, key, jnp.asarray(indices), noise_sigma,
+                mirror)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 5))
+@functools.partial(jax.jit, static_argnums=(0, 5, 6))
 def draw(spec: UncertaintySpec, nominal_params: PlantParams, nominal_scenario: Scenario,
-            key: Any, indices: Any, noise_sigma: float) -> Samples:  # fmt: skip
+            key: Any, indices: Any, noise_sigma: float, mirror: bool = False) -> Samples:  # fmt: skip
     dtype = jnp.asarray(nominal_params.C_e).dtype
     params = cast(nominal_params, dtype)
     scenario = cast(nominal_scenario, dtype)
@@ -279,6 +284,8 @@ def draw(spec: UncertaintySpec, nominal_params: PlantParams, nominal_scenario: S
 
     def one(i: Any) -> Samples:
         u, z = _standard_draws(spec, jax.random.fold_in(key, i))
+        if mirror:
+            u, z = -u, -z
         values = {e.name: _value(e, nominals[e.name], u[j], z[j], dtype)
                   for j, e in enumerate(spec.entries)}  # fmt: skip
         p, s, ns = apply(spec, params, scenario, values, noise_sigma)

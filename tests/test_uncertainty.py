@@ -181,6 +181,26 @@ def test_sample_i_does_not_depend_on_batch_chunks_or_other_quantities():
     assert not np.any(np.asarray(other.values["C_e"]) == np.asarray(full.values["C_e"]))
 
 
+def test_mirror_sample_reflects_every_draw_about_its_centre():
+    """``mirror=True`` (the antithetic twin): uniform and normal draws land at 2 c - v about
+    their centre c (the nominal for relative and offset entries), lognormal ones at c^2 / v,
+    and the twin of sample i is not another sample j."""
+    spec = _spec({"C_e": {"dist": "uniform", "low": 0.8, "high": 1.2},
+                  "C_r": {"dist": "normal", "std": 0.1},
+                  "M1": {"dist": "lognormal", "sigma": 0.2}},
+                 {"T_inf": {"dist": "normal", "mode": "offset", "std": 4.0}})  # fmt: skip
+    idx = jnp.arange(64)
+    a = U.sample(spec, PARAMS, SCEN, KEY, idx)
+    b = U.sample(spec, PARAMS, SCEN, KEY, idx, mirror=True)
+    v, w = ({k: np.asarray(x) for k, x in s.values.items()} for s in (a, b))
+    for name, c in (("C_e", PARAMS.C_e), ("C_r", PARAMS.C_r), ("scenario.T_inf", 300.0)):
+        np.testing.assert_allclose((v[name] + w[name]) / 2, c, rtol=1e-6)
+        assert np.std(v[name] - w[name]) > 0  # the draws move, so the check is not vacuous
+    np.testing.assert_allclose(np.sqrt(v["M1"] * w["M1"]), PARAMS.M1, rtol=1e-6)
+    assert not np.any(np.isin(w["C_e"], v["C_e"]))
+    np.testing.assert_array_equal(np.asarray(b.params.C_e), w["C_e"])
+
+
 def test_distributions_have_their_moments():
     n = 20000
     spec = _spec(
