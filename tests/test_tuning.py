@@ -369,6 +369,48 @@ def test_cli_robust_tune_over_monte_carlo_batches(tmp_path, capsys):
     assert "risk.controller_model = 'exact': must be one of nominal, plant" in capsys.readouterr().err
 
 
+def test_antithetic_batch_is_draws_and_their_mirror_images(tmp_path):
+    """``antithetic = true``: a step's batch is samples / 2 draws followed by their mirror
+    images (the same draws as without it, for the first half), and an odd batch is refused,
+    naming the field."""
+    from jaxcool import uncertainty as U
+    from jaxcool.tuning import load_robust
+    from jaxcool.tuning._robust import _batch
+
+    (tmp_path / "r.toml").write_text('[risk]\nsamples = 6\nantithetic = true\n')
+    rs = load_robust(tmp_path / "r.toml")
+    assert rs.antithetic and rs.samples == 6
+    sc, key = jc.get_scenario("paper-test2"), jax.random.PRNGKey(3)
+    S = _batch(rs, jc.bench(), sc, key, jc.SimConfig().noise_sigma)
+    plain = U.sample(rs.spec, jc.bench(), sc, key, jnp.arange(3))
+    twin = U.sample(rs.spec, jc.bench(), sc, key, jnp.arange(3), mirror=True)
+    for name in rs.spec.names:
+        np.testing.assert_array_equal(S.values[name][:3], plain.values[name])
+        np.testing.assert_array_equal(S.values[name][3:], twin.values[name])
+    (tmp_path / "r.toml").write_text('[risk]\nsamples = 5\nantithetic = true\n')
+    with pytest.raises(ConfigError, match=r"risk.samples = 5: must be even"):
+        load_robust(tmp_path / "r.toml")
+
+
+def test_robust_drops_average_over_only_where_the_spec_samples_it(tmp_path):
+    """With --robust, ``cost.average_over`` over parameters the spec samples goes (a notice
+    says so, no parameter grid is built); over one it does not sample, the config is
+    refused, naming the field and the parameter."""
+    from jaxcool.tuning import load_robust
+
+    (tmp_path / "r.toml").write_text('[risk]\nsamples = 2\n')
+    rs = load_robust(tmp_path / "r.toml")
+    data = tomllib.loads(PID_TOML)
+    data["cost"] = {"average_over": {"sensor.tau_T": [1.0, 5.0]}}
+    setup = build(parse_config(data), robust=rs)
+    assert setup.data.variants is None and not setup.cfg.average_over
+    assert any("average_over (sensor.tau_T) is not used with --robust" in n
+               for n in setup.notices)  # fmt: skip
+    data["cost"] = {"average_over": {"pump.J": [1e-4, 2e-4]}}
+    with pytest.raises(ConfigError, match=r"cost.average_over: .*samples pump.J"):
+        build(parse_config(data), robust=rs)
+
+
 def test_objective_is_weighted_mean_over_scenarios_and_keys():
     """Two scenarios with weights 3:1 and two noise keys: J is the weighted mean over the
     scenarios of each scenario's mean over the keys (the same keys for every scenario)."""

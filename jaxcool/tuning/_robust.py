@@ -11,11 +11,16 @@ per-sample costs J_i with the configured measure:
 - ``mean_std``: E[J] + k * std[J];
 - ``cvar``: CVaR at level alpha, the mean of the worst ceil((1 - alpha) * samples) costs.
 
+With ``antithetic = true`` the batch is samples / 2 draws and their mirror images
+(``uncertainty.sample(..., mirror=True)``: every standard draw negated), each with its own
+sensor-noise key: a variance reduction for the parts of J that are odd in the draws. Whether
+it lowers the gradient's spread here has not been measured (docs/tuning.md, "Robust tuning").
+
 A sample whose run stopped being finite costs ``failure_penalty`` (a constant, so it adds no
 gradient): excluding it instead would reward gains that make plants unstable. As in
 ``jaxcool.sweep``, the controller knows only the nominal model (``controller_model =
 "nominal"``, the default; ``"plant"`` lets it know each sampled plant). Configured with
-``jaxcool tune --config CFG --robust RISK.toml`` (see ``tuning/robust-paper-test2.toml``).
+``jaxcool tune --config CFG --robust RISK.toml`` (see ``tuning/robust-vehicle.toml``).
 """
 
 from __future__ import annotations
@@ -46,6 +51,7 @@ class RobustSpec:
     samples: int = 16
     failure_penalty: float = 10.0
     controller_model: str = "nominal"  # uncertainty.CONTROLLER_MODELS
+    antithetic: bool = False  # half the batch: the mirror images of the other half's draws
     spec: Any = None  # jaxcool.uncertainty.UncertaintySpec (hashable)
     source: str = ""
 
@@ -54,12 +60,18 @@ def load_robust(path: str | Path) -> RobustSpec:
     """Read ``[risk]`` (measure, alpha, k, samples, failure_penalty, controller_model,
     uncertainty: a bundled spec's name or a spec TOML relative to this file) from TOML."""
     r = Table(read_toml(path), path, "", allowed=("risk",)).table("risk", (
-        "measure", "alpha", "k", "samples", "failure_penalty", "controller_model", "uncertainty"))
+        "measure", "alpha", "k", "samples", "failure_penalty", "controller_model", "uncertainty",
+        "antithetic"))
     unc = r.local_path("uncertainty", "default")
+    antithetic = r.boolean("antithetic", False)
+    samples = r.number("samples", 16, 2, 4096, integer=True)
+    if antithetic and samples % 2:
+        raise r.fail("samples", f" = {samples}: must be even with antithetic = true (each "
+                     "draw comes with its mirror image)")  # fmt: skip
     return RobustSpec(measure=r.choice("measure", MEASURES, "cvar"),
                       alpha=r.number("alpha", 0.9, 0.0, 0.999),
                       k=r.number("k", 1.0, 0.0, 10.0),
-                      samples=r.number("samples", 16, 2, 4096, integer=True),
+                      samples=samples, antithetic=antithetic,
                       failure_penalty=r.number("failure_penalty", 10.0, 0.0, 1e6),
                       controller_model=r.choice("controller_model", CONTROLLER_MODELS, "nominal"),
                       spec=load_spec(unc, r.name("uncertainty")), source=str(path))  # fmt: skip
@@ -75,6 +87,17 @@ def risk(J: Any, rs: RobustSpec) -> Any:
     return jnp.mean(jax.lax.top_k(J, n_tail)[0])
 
 
+def _batch(rs: RobustSpec, nominal: Any, scenario: Any, key: Any, noise_sigma: float) -> Any:
+    """The step's ``rs.samples`` draws: indices 0 .. B-1, or with ``rs.antithetic`` indices
+    0 .. B/2-1 followed by their mirror images."""
+    if not rs.antithetic:
+        return sample(rs.spec, nominal, scenario, key, jnp.arange(rs.samples), noise_sigma)
+    idx = jnp.arange(rs.samples // 2)
+    a = sample(rs.spec, nominal, scenario, key, idx, noise_sigma)
+    b = sample(rs.spec, nominal, scenario, key, idx, noise_sigma, mirror=True)
+    return jax.tree_util.tree_map(lambda x, y: jnp.concatenate([x, y]), a, b)
+
+
 def robust_objective(problem: Any, gains: Any, weights: Any, key: Any, data: Any
                      ) -> tuple[Any, dict[str, Any]]:  # fmt: skip
     """J = the weighted sum over scenarios of the risk of each one's Monte Carlo batch; aux as
@@ -87,8 +110,7 @@ def robust_objective(problem: Any, gains: Any, weights: Any, key: Any, data: Any
     finite = jnp.asarray(True)
     for i, scenario in enumerate(data.scenarios):
         nominal = scenario_params(data.params, scenario)
-        S = sample(rs.spec, nominal, scenario, jax.random.fold_in(key, 1 + i), jnp.arange(B),
-                   problem.sim.noise_sigma)  # fmt: skip
+        S = _batch(rs, nominal, scenario, jax.random.fold_in(key, 1 + i), problem.sim.noise_sigma)
         keys = jax.random.split(jax.random.fold_in(key, 1000 + i), B)
         flags = varying_scenario_leaves(rs.spec, scenario)
         rows, shared = split_scenarios(S.scenario, flags)
@@ -142,4 +164,5 @@ def average_objective(problem: Any, gains: Any, weights: Any, key: Any, data: An
 def robust_to_dict(rs: RobustSpec) -> dict[str, Any]:
     """The risk settings as TOML-ready tables (``risk.toml`` and the run's config)."""
     return {"measure": rs.measure, "alpha": rs.alpha, "k": rs.k, "samples": rs.samples,
-            "failure_penalty": rs.failure_penalty, "uncertainty": spec_to_dict(rs.spec)}  # fmt: skip
+            "failure_penalty": rs.failure_penalty, "antithetic": rs.antithetic,
+            "uncertainty": spec_to_dict(rs.spec)}  # fmt: skip

@@ -185,9 +185,8 @@ def build(cfg: TuneConfig, lambdas: tuple[float, ...] | None = None, params: Any
     base = dataclasses.replace(controller.default_gains(), **cfg.initial)
     base = cast(jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), base), dtype)
     if cfg.average_over and robust is not None:
-        raise ConfigError(f"{where(cfg.source, 'cost.average_over')}: not with --robust (its "
-                          "Monte Carlo batch already varies the plant: put these parameters "
-                          "in its uncertainty spec)")  # fmt: skip
+        cfg, note = _drop_average_over(cfg, robust)
+        notices.append(note)
     data = Data(params=params, scenarios=scenarios,
                 scenario_weights=jnp.asarray(sw / sw.sum(), dtype), base_gains=base,
                 bounds={k: (jnp.asarray(lo, dtype), jnp.asarray(hi, dtype))
@@ -244,6 +243,23 @@ def build(cfg: TuneConfig, lambdas: tuple[float, ...] | None = None, params: Any
                  step=step, optimizer=opt,
                  scenario_names=tuple(s.name for s in cfg.scenarios),
                  notices=tuple(notices), references=refs)  # fmt: skip
+
+
+def _drop_average_over(cfg: TuneConfig, robust: Any) -> tuple[TuneConfig, str]:
+    """With --robust, ``cost.average_over`` goes: the Monte Carlo batch already samples the
+    plant, and a grid on top would multiply every step's simulations by the grid's size. Only
+    if the spec samples each averaged parameter, so that dropping the grid loses no variation
+    (else the config is refused, naming what the spec lacks)."""
+    sampled = {e.name for e in robust.spec.entries}
+    missing = [k for k in cfg.average_over if k not in sampled]
+    name = where(cfg.source, "cost.average_over")
+    if missing:
+        raise ConfigError(f"{name}: not with --robust unless the uncertainty spec samples "
+                          f"{', '.join(missing)} too (its Monte Carlo batch replaces the grid: "
+                          "put them in the spec, or take them out of average_over)")  # fmt: skip
+    note = (f"{name} ({', '.join(cfg.average_over)}) is not used with --robust: the "
+            "uncertainty spec samples these parameters in every step's batch")
+    return dataclasses.replace(cfg, average_over={}), note
 
 
 def parameter_sets(cfg: TuneConfig, params: Any, dtype: Any) -> Any:
