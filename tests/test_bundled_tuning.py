@@ -34,6 +34,29 @@ def test_vehicle_config_loads_with_conditioning_setpoints_and_robust_cost():
     np.testing.assert_allclose(sorted(cfg.average_over["fan.w"]), [0.8 * w, 1.2 * w])
 
 
+def test_robust_vehicle_config_builds_on_the_vehicle_config_and_its_start():
+    """tuning/robust-vehicle.toml with the vehicle config (as the README's command runs it):
+    the spec samples what the vehicle config's average_over grid names, so the grid goes
+    with a notice; the risk batch is fresh per step with the controller on the nominal model;
+    the start is the committed nominal-tuned gains, and the committed robust-tuned file holds
+    the same tuned parameters."""
+    from jaxcool.tuning import build, load_robust
+
+    rs = load_robust(ROOT / "tuning" / "robust-vehicle.toml")
+    assert rs.controller_model == "nominal" and rs.samples >= 2
+    assert set(load_config(CFG).average_over) <= set(rs.spec.names)
+    setup = build(load_config(CFG), robust=rs)
+    assert setup.data.variants is None
+    assert any("not used with --robust" in n for n in setup.notices)
+    best = json.loads(BEST.read_text())["gains"]
+    start = setup.gains_dict(setup.theta0[0])
+    for k in setup.problem.tune:
+        assert start[k] == pytest.approx(best[k], rel=1e-9), k
+    robust = json.loads((ROOT / "experiments" / "results" / "robust" /
+                         "robust_best_gains.json").read_text())  # fmt: skip
+    assert robust["tuned"] == list(setup.problem.tune) and robust["robust"]["samples"] == rs.samples
+
+
 def test_committed_best_gains_come_from_the_vehicle_config():
     best = json.loads(BEST.read_text())
     cfg = load_config(CFG)
