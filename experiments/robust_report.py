@@ -278,6 +278,15 @@ def write_report(out: Path, res: dict) -> None:
               f"closed loop alone ({k * run / 90:.0f} x the issue's 90 s), "
               f"{k * (run + bnd) / 60:.0f} min with the bound. So the evaluation below uses "
               "fewer samples than the issue asks (>= 4096): it says how many.", ""]  # fmt: skip
+        big = [(v["info"]["run_s"] / v["info"]["n"], v["load_avg_1_5_15"][1], f"{spec} {name}")
+               for spec, d in res.get("sweeps", {}).items() for name, v in d.items()
+               if v["info"]["n"] >= 256]  # fmt: skip
+        if big:
+            per, load, label = min(big)
+            L += [f"The load moved the figure: the fastest 256-sample closed loop below "
+                  f"({label}) took {per * 256:.0f} s at a 5-min load average of {load:.1f} "
+                  f"after it; at that rate 4096 x 600 s is {per * 4096 / 60:.0f} min "
+                  f"({per * 4096 / 90:.0f} x the 90 s goal).", ""]  # fmt: skip
     if "robust" in res:
         L += robust_section(res)
     if "gradvar" in res:
