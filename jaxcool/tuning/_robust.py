@@ -14,7 +14,7 @@ per-sample costs J_i with the configured measure:
 With ``antithetic = true`` the batch is samples / 2 draws and their mirror images
 (``uncertainty.sample(..., mirror=True)``: every standard draw negated), each with its own
 sensor-noise key: a variance reduction for the parts of J that are odd in the draws. Whether
-it lowers the gradient's spread here has not been measured (docs/tuning.md, "Robust tuning").
+it lowers the gradient's spread was measured only roughly (docs/tuning.md, "Robust tuning").
 
 A sample whose run stopped being finite costs ``failure_penalty`` (a constant, so it adds no
 gradient): excluding it instead would reward gains that make plants unstable. As in
