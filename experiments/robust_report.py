@@ -19,7 +19,7 @@ Steps (each cached under --runs: a finished step is read back, --fresh redoes it
            does not depend on the gains, so the first gain set of a spec computes it and the
            others run with --no-bound; each excess error is eta_ess - that bound
   paper    `jaxcool simulate --scenario paper-test2 --gains FILE` for both tuned gain sets: the
-           nominal check against issue 14's |eta_ess| <= 0.35 K
+           nominal check against the vehicle tuning's |eta_ess| <= 0.35 K
 Writes report.md (with every command), results.json and PNGs to --out, and copies the robust
 run's best_gains.json to --out/robust_best_gains.json as tune wrote it.
 """
@@ -275,9 +275,9 @@ def write_report(out: Path, res: dict) -> None:
               f"{i.get('bound_compile_s', 0):.0f} s compile; {i['devices']} host devices, load "
               f"average {t['load_avg_1_5_15'][1]:.1f} (5 min) after it (other jobs ran beside "
               f"it). Extrapolated linearly to 4096 x 600 s: {k * run / 60:.0f} min for the "
-              f"closed loop alone ({k * run / 90:.0f} x the issue's 90 s), "
+              f"closed loop alone ({k * run / 90:.0f} x the 90 s goal), "
               f"{k * (run + bnd) / 60:.0f} min with the bound. So the evaluation below uses "
-              "fewer samples than the issue asks (>= 4096): it says how many.", ""]  # fmt: skip
+              "fewer samples than the 4096 aimed for: it says how many.", ""]  # fmt: skip
         big = [(v["info"]["run_s"] / v["info"]["n"], v["load_avg_1_5_15"][1], f"{spec} {name}")
                for spec, d in res.get("sweeps", {}).items() for name, v in d.items()
                if v["info"]["n"] >= 256]  # fmt: skip
@@ -295,7 +295,7 @@ def write_report(out: Path, res: dict) -> None:
         if spec in res.get("analysis", {}):
             L += eval_section(res, spec)
     if "paper" in res:
-        L += ["## Nominal paper-test2 (issue 14: |eta_ess| <= 0.35 K)", "",
+        L += ["## Nominal paper-test2 (the vehicle tuning's target: |eta_ess| <= 0.35 K)", "",
               "| gains | eta_ess [K] | P_sys [W] | command |", "|---|---|---|---|"]
         for name, r in res["paper"].items():
             if isinstance(r, dict):
