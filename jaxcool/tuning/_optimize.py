@@ -49,9 +49,7 @@ class OptimizerSpec:
         run time (``lr_scale``): configs that differ only in ``learning_rate`` share one
         compiled step."""
         its = 0 if cfg.schedule == "constant" else cfg.iterations
-        lr = cfg.learning_rate
-        if lr is not None and cfg.optimizer in LR_LINEAR:
-            lr = 1.0
+        lr = 1.0 if _rate_at_run_time(cfg) else cfg.learning_rate
         return cls(cfg.optimizer, lr, cfg.schedule, its, cfg.clip_norm,
                    tuple(sorted((k, tuple(v) if isinstance(v, list) else v)
                                 for k, v in cfg.optimizer_options.items())))  # fmt: skip
@@ -66,12 +64,15 @@ LR_LINEAR = ("adam", "adamw", "adamax", "amsgrad", "nadam", "radam", "adabelief"
              "rmsprop", "adagrad", "sgd", "lion", "lamb", "novograd")  # fmt: skip
 
 
+def _rate_at_run_time(cfg: TuneConfig) -> bool:
+    """Whether ``cfg``'s learning rate is a run-time factor of a step compiled at rate 1."""
+    return cfg.learning_rate is not None and cfg.optimizer in LR_LINEAR
+
+
 def lr_scale(cfg: TuneConfig) -> float:
     """The run-time factor of the updates of a step built from ``OptimizerSpec.of(cfg)``: the
     config's learning rate where the spec holds a unit rate, else 1."""
-    if cfg.learning_rate is not None and cfg.optimizer in LR_LINEAR:
-        return float(cfg.learning_rate)
-    return 1.0
+    return float(cfg.learning_rate) if _rate_at_run_time(cfg) else 1.0
 
 
 def make_schedule(spec: OptimizerSpec) -> Any:
