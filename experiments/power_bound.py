@@ -42,7 +42,8 @@ ROOT = Path(__file__).resolve().parents[1]
 #: Bands e [K] of the curve: the targets' 0.35 K and Table 3's 0.7, 1.2 and 2.2 K among them.
 BANDS = (0.0, 0.05, 0.1, 0.2, 0.35, 0.5, 0.7, 1.0, 1.2, 1.5, 2.0, 2.2, 2.5, 3.0)
 #: Time step [s] of the scenario average: 60 samples per period of paper-test2's set-point
-#: (the midpoint rule on a smooth periodic signal; halving it moved P_bound by < 0.01 W).
+#: (the midpoint rule on a smooth periodic signal). At 2.5 s the 0.35 K band's steady bound
+#: moved by 4e-7 W, with storage by 0.002 W (measured once, by setting DT_AVG).
 DT_AVG = 5.0
 #: Paper's Table 3 (|eta_ess| [K], P_sys [W]) and the issue's target box (the untuned default
 #: controller's 206.6 W, measured by `jaxcool simulate --scenario paper-test2`, less 10 %).
