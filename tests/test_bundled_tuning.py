@@ -192,3 +192,23 @@ def test_reproduce_table3_runs_each_tuned_row_with_its_bundled_gains(tmp_path, m
     text = "\n".join(lines)
     assert "Ordering with the default gains" in text and "Ordering with each controller tuned" in text
     assert "by construction" in text
+
+
+def test_front_config_is_the_vehicle_tuning_without_its_robustness_average():
+    """tuning/pareto-vehicle.toml tunes tuning/paper-test2-vehicle-front.toml, which is the
+    bundled vehicle tuning but for what docs/tuning.md ("The vehicle's front") says differs:
+    no average_over, 10 steps, a first step of 0.2; lambdas reach past ~45, where the
+    least-power bound's slope says running hotter starts to pay."""
+    import dataclasses
+
+    from jaxcool.tuning._pareto import load_pareto_config
+
+    spec = load_pareto_config(ROOT / "tuning" / "pareto-vehicle.toml")
+    (front,) = spec.configs
+    base = load_config(CFG)
+    assert front.average_over == {} and base.average_over
+    assert (front.iterations, front.learning_rate) == (10, 0.2)
+    same = dataclasses.replace(front, average_over=base.average_over, iterations=base.iterations,
+                               learning_rate=base.learning_rate, source=base.source)
+    assert same == base
+    assert min(spec.lambdas) <= base.cost["power"] and max(spec.lambdas) > 45.0
