@@ -1,17 +1,22 @@
 """Monte Carlo sweeps: N closed-loop runs over sampled uncertainty, chunked and sharded over the
 devices (``docs/sweeps.md``). ``run_sweep`` runs one (``bound=True``: with each sample's
-open-valve lower bound; ``bound_skip_reason`` says where none applies); ``summarize`` and
+open-valve lower bound; ``bound_skip_reason`` says where none applies; ``bias_floor`` adds the
+T_e-sensor bias's floor); ``sample_gradients`` differentiates a metric of chosen samples;
+``summarize`` and
 ``envelope`` reduce it; ``write_sweep`` writes its files; ``read_sweep_config`` reads ``jaxcool sweep --config``;
 ``join_processes`` makes one sweep run over several processes (``jax.distributed``)."""
 
 from ._bound import OPEN_GAINS as OPEN_GAINS
+from ._bound import bias_floor as bias_floor
 from ._bound import bound_lines as bound_lines
 from ._bound import bound_skip_reason as bound_skip_reason
+from ._bound import excess_floor as excess_floor
 from ._config import SweepConfig as SweepConfig
 from ._config import SweepConfigError as SweepConfigError
 from ._config import read_sweep_config as read_sweep_config
 from ._driver import gradient_sensitivity as gradient_sensitivity
 from ._driver import run_sweep as run_sweep
+from ._driver import sample_gradients as sample_gradients
 from ._driver import simulate_samples as simulate_samples
 from ._driver import write_sweep as write_sweep
 from ._hosts import join_processes as join_processes

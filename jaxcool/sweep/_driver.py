@@ -5,6 +5,7 @@ model, failed samples and several hosts."""
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from pathlib import Path
@@ -13,6 +14,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 from tqdm import tqdm
 
 from .._batch import varying_scenario_leaves
@@ -204,10 +207,8 @@ def gradient_sensitivity(plant: Plant, controller: Controller, params: PlantPara
                          result: SweepResult, k: int, metric: str = "rms_error_settled_K",
                          controller_model: str = "nominal") -> dict[str, Any]:  # fmt: skip
     """d ``metric`` / d value of each sampled quantity (parameters, scenario, noise sigma), for
-    the ``k`` finite samples of ``result`` with the largest eta_ess (same values and noise).
-    With ``controller_model = "nominal"`` the controller keeps the nominal model, so the
-    gradient is the plant's sensitivity under a fixed controller; ``"plant"`` differentiates
-    through the controller's knowledge of the plant too.
+    the ``k`` finite samples of ``result`` with the largest eta_ess (same values and noise;
+    ``sample_gradients``).
 
     **Returns:** ``{"metric", "index" (k,), "grad": {name: (k,)} [metric unit per quantity
     unit], "per_std": {name: (k,)}}`` (the gradient times the sweep's std of the quantity).
@@ -216,25 +217,68 @@ def gradient_sensitivity(plant: Plant, controller: Controller, params: PlantPara
     if ok.size == 0:
         return {"metric": metric, "index": np.zeros(0, int), "grad": {}, "per_std": {}}
     pos = ok[np.argsort(-result.metrics["eta_ess_K"][ok], kind="stable")[:k]]
-    names = list(spec.names)
+    _, grad = sample_gradients(plant, controller, params, gains, scenario, spec, key, config,
+                               {nm: result.values[nm][pos] for nm in spec.names},
+                               result.index[pos], metric, controller_model)  # fmt: skip
+    std = {nm: float(np.std(result.values[nm][ok])) for nm in spec.names}
+    return {"metric": metric, "index": result.index[pos], "grad": grad,
+            "per_std": {nm: grad[nm] * std[nm] for nm in spec.names}}  # fmt: skip
+
+
+def sample_gradients(plant: Plant, controller: Controller, params: PlantParams, gains: Any,
+                     scenario: Scenario, spec: UncertaintySpec, key: Any, config: SimConfig,
+                     values: dict[str, Any], index: Any, metric: str = "eta_ess_K",
+                     controller_model: str = "nominal",
+                     devices: Any = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:  # fmt: skip
+    """d ``metric`` / d value of each sampled quantity of ``spec`` at the given samples.
+
+    ``values``: each quantity's value per sample, shape (k,) (as ``Samples.values`` or a
+    sweep's ``values``); ``index``: their sample indices, shape (k,), which pick each one's
+    noise (``noise_key(key, i)``), so the run is the sweep's own. The controller knows the
+    nominal ``params`` (``controller_model = "nominal"``: the gradient is the plant's
+    sensitivity under a fixed controller) or each sample's (``"plant"``: through the
+    controller's knowledge too). A max-type metric (``eta_ess_K``) has the gradient of its
+    arg-max sample, almost everywhere. ``devices``: the samples are sharded over them (default:
+    the local ones; k is padded to a multiple of their count).
+
+    **Returns:** (the metric, shape (k,), as the sweep computed it; ``{name: (k,)}`` [metric
+    unit per quantity unit]), host arrays.
+    """
+    devices = tuple(devices if devices is not None else default_devices())
     dtype = jnp.asarray(params.C_e).dtype
     p0, s0 = cast(params, dtype), cast(scenario, dtype)
-    values = {nm: jnp.asarray(result.values[nm][pos], dtype) for nm in spec.names}
+    index = np.asarray(index, np.int32)
+    k, d = index.size, len(devices)
+    pad = (-k) % d  # the padding repeats the last sample; it is cut off below
+    take = np.concatenate([np.arange(k), np.full(pad, k - 1, int)]).astype(int)
+    v = {nm: np.asarray(values[nm], np.dtype(dtype))[take] for nm in spec.names}
+    fn, row = _gradient_runner(plant, controller, config, spec, metric,
+                               controller_model == "nominal", devices)  # fmt: skip
+    grads, value = fn(jax.device_put(v, row), jax.device_put(index[take], row), p0, s0,
+                      cast(gains, dtype), key)  # fmt: skip
+    return np.asarray(value)[:k], {nm: np.asarray(grads[nm])[:k] for nm in spec.names}
 
-    def one(v: dict, i: Any) -> Any:
+
+@functools.lru_cache(maxsize=8)
+def _gradient_runner(plant: Plant, controller: Controller, config: SimConfig,
+                     spec: UncertaintySpec, metric: str, nominal: bool, devices: tuple
+                     ) -> tuple[Any, NamedSharding]:  # fmt: skip
+    """The compiled ``vmap(jacfwd)`` of ``sample_gradients`` (cached: a second call with new
+    values, samples or gains does not recompile)."""
+
+    def one(v: dict, i: Any, p0: PlantParams, s0: Scenario, gains: Any, key: Any) -> Any:
         p, s, ns = apply(spec, p0, s0, v, config.noise_sigma)
-        model = p0 if controller_model == "nominal" else None
         traj = simulate(plant, controller, p, gains, s, noise_key(key, i), config, noise_scale=ns,
-                        controller_params=model)  # fmt: skip
-        return metrics(traj)[metric]
+                        controller_params=p0 if nominal else None)  # fmt: skip
+        m = metrics(traj)[metric]
+        return m, m
 
     # Forward mode: one tangent per sampled quantity, vectorised; its memory does not grow
-    # with the duration, and for ~15 quantities it compiles and runs faster than reverse mode.
-    grads = jax.jit(jax.vmap(jax.jacfwd(one)))(values, jnp.asarray(result.index[pos]))
-    grad = {nm: np.asarray(grads[nm]) for nm in names}
-    std = {nm: float(np.std(result.values[nm][ok])) for nm in names}
-    return {"metric": metric, "index": result.index[pos], "grad": grad,
-            "per_std": {nm: grad[nm] * std[nm] for nm in names}}  # fmt: skip
+    # with the duration, and for ~25 quantities it compiles and runs faster than reverse mode.
+    row = NamedSharding(Mesh(np.asarray(devices, dtype=object), ("samples",)), P("samples"))
+    rep = NamedSharding(row.mesh, P())
+    grad = jax.vmap(jax.jacfwd(one, has_aux=True), in_axes=(0, 0, None, None, None, None))
+    return jax.jit(grad, in_shardings=(row, row, rep, rep, rep, rep)), row
 
 
 def simulate_samples(plant: Plant, controller: Controller, samples: Samples, gains: Any,
