@@ -68,15 +68,16 @@ def bias_floor(bias_Te: Any, bound: Any = 0.0) -> np.ndarray:
     The T_e sensor reads T_e,lag + bias_Te + noise (``plants/_sensors.py``), so at every
     control sample the true error is T_ed - T_e = e_m + bias_Te + (T_e,lag - T_e) + noise,
     with e_m the measured error. eta_ess, the settled peak of |T_ed - T_e|, is at least the
-    absolute value of the true error's mean over the settled samples. A law with integral
-    action on the measured error (backstepping with K_Ie > 0) drives the mean of e_m to 0
-    (its integrator moves by window x mean e_m, so exactly 0 between two equal integrator
-    states); the lag term's mean is tau_T x (T_e's change over the window) / window, about 0,
-    as is the zero-mean noise's. Then eta_ess >= |bias_Te| whatever the gains: no feedback on
-    that sensor can tell the bias from the plant. A law without integral action is not
-    covered (its own offset cancels a bias it does not know only by chance), nor a window
-    with no regulated stretch. The two floors hold each on its own, so their max does. NaN
-    where ``bound`` is NaN.
+    absolute mean of the true error over any stretch of the settled window. Over a full
+    period of a periodic set-point (or any stretch between two equal states), once the
+    response is periodic, a law with integral action on the measured error (backstepping with
+    K_Ie > 0) ends with its integrator where it started, so the mean of e_m is 0; so is the
+    lag's (its element ends where it started) and the zero-mean noise's. Then eta_ess >=
+    |bias_Te| whatever the gains: no feedback on that sensor can tell the bias from the plant.
+    Not covered: a law without integral action (its own offset cancels a bias it does not
+    know only by chance), and a stretch spent at an actuator limit (the anti-windup freezes
+    the integrator; the capacity bound covers that case). The two floors hold each on its
+    own, so their max does. NaN where ``bound`` is NaN.
     """
     return np.maximum(np.asarray(bound, float), np.abs(np.asarray(bias_Te, float)))
 
