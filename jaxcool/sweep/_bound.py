@@ -59,3 +59,30 @@ def bound_lines(summary: dict[str, Any]) -> list[str]:
         lines.append(f"  warning: eta_ess below its open-valve bound on {b['n_excess_negative']} "
                      "sound sample(s): the open valves did not cool those most")  # fmt: skip
     return lines
+
+
+def bias_floor(bias_Te: Any, bound: Any = 0.0) -> np.ndarray:
+    """Each sample's floor of eta_ess [K] for a law that regulates the measured engine
+    temperature to T_ed: max(bound, |bias_Te|), with the open-valve ``bound`` (capacity).
+
+    The T_e sensor reads T_e,lag + bias_Te + noise (``plants/_sensors.py``), so at every
+    control sample the true error is T_ed - T_e = e_m + bias_Te + (T_e,lag - T_e) + noise,
+    with e_m the measured error. eta_ess, the settled peak of |T_ed - T_e|, is at least the
+    absolute mean of the true error over any stretch of the settled window. Over a full
+    period of a periodic set-point (or any stretch between two equal states), once the
+    response is periodic, a law with integral action on the measured error (backstepping with
+    K_Ie > 0) ends with its integrator where it started, so the mean of e_m is 0; so is the
+    lag's (its element ends where it started) and the zero-mean noise's. Then eta_ess >=
+    |bias_Te| whatever the gains: no feedback on that sensor can tell the bias from the plant.
+    Not covered: a law without integral action (its own offset cancels a bias it does not
+    know only by chance), and a stretch spent at an actuator limit (the anti-windup freezes
+    the integrator; the capacity bound covers that case). The two floors hold each on its
+    own, so their max does. NaN where ``bound`` is NaN.
+    """
+    return np.maximum(np.asarray(bound, float), np.abs(np.asarray(bias_Te, float)))
+
+
+def excess_floor(bias_Te: Any, bound: Any) -> np.ndarray:
+    """The floor of the excess error eta_ess - bound [K] that ``bias_floor`` gives:
+    max(0, |bias_Te| - bound)."""
+    return bias_floor(bias_Te, bound) - np.asarray(bound, float)
