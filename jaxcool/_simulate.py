@@ -30,7 +30,7 @@ from ._scenario import Scenario
 from ._signals import Command, ControllerInfo, Disturbance, Measurement, Reference
 from ._stiff import disagreement
 from .controllers._base import Controller
-from .plants._base import MOTORING_FLOWS, Flows, Plant, PlantState
+from .plants._base import AIR_SIDE_MODES, MOTORING_FLOWS, Flows, Plant, PlantState
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,7 +47,10 @@ class SimConfig:
     (``jaxcool.metrics`` key ``soft_peak_K``, the differentiable stand-in for ``eta_ess_K``);
     ``control``: ``"sampled"`` (the law once per sample, its command held) or
     ``"continuous"`` (the law at every integrator stage, the noise held over the sample;
-    ``jaxcool._continuous``, docs/solvers.md §9).
+    ``jaxcool._continuous``, docs/solvers.md §9); ``air_side``: ``"exact"`` (the plant's slow
+    terms, the radiator's air side, at every integrator stage: the reference) or
+    ``"per-sample"`` (once per control sample, to first order inside it, ``Plant.slow_context``,
+    docs/solvers.md §6.4); None: the plant's ``default_air_side`` (continuous control: exact).
     """
 
     control_dt: float = 5.0e-3
@@ -65,6 +68,7 @@ class SimConfig:
     #: ``save_every`` samples. The states and metrics are unchanged.
     trust_check: bool = True
     control: str = "sampled"
+    air_side: str | None = None
 
     def __post_init__(self) -> None:
         # a value of the wrong type (from a file) is named like a bad value, not a TypeError
@@ -87,6 +91,13 @@ class SimConfig:
         if not isinstance(self.control, str) or self.control not in CONTROL_MODES:
             raise ValueError(f"control = {self.control!r}; valid: "
                              f"{', '.join(CONTROL_MODES)}")  # fmt: skip
+        if self.air_side is not None and (not isinstance(self.air_side, str)
+                                          or self.air_side not in AIR_SIDE_MODES):  # fmt: skip
+            raise ValueError(f"air_side = {self.air_side!r}; valid: {', '.join(AIR_SIDE_MODES)}")
+        if self.air_side == "per-sample" and self.continuous:
+            raise ValueError("air_side = 'per-sample' needs control = 'sampled' (continuous "
+                             "control has no samples to expand about); valid with continuous: "
+                             "'exact'")  # fmt: skip
 
     def solver_name(self, plant: Plant) -> str:
         """The integrator of a run: ``solver``, or if None the plant's ``default_solver``
@@ -94,6 +105,13 @@ class SimConfig:
         if self.solver is not None:
             return self.solver
         return CONTINUOUS_SOLVER if self.continuous else plant.default_solver
+
+    def per_sample_air_side(self, plant: Plant) -> bool:
+        """Whether the run takes the plant's slow terms once per sample (``air_side``, or if
+        None the plant's ``default_air_side``; continuous control: never). The one rule."""
+        if self.continuous:
+            return False
+        return (self.air_side or plant.default_air_side) == "per-sample"
 
     @property
     def continuous(self) -> bool:
@@ -309,6 +327,7 @@ def simulate(
     settle = jnp.asarray(scenario.settle, dtype)
     sigma = config.noise_sigma * jnp.asarray(noise_scale, dtype) if config.noise else None
     solver = config.solver_name(plant)
+    per_sample = config.per_sample_air_side(plant)
     solve = SOLVERS[solver]
     if solver in PLANT_AWARE:
         solve = functools.partial(solve, storage=lambda s: plant.stored_energy(s, params),
@@ -356,9 +375,12 @@ def simulate(
                                   gains, scenario, config.control_dt, disturbance_at,
                                   _clamped)  # fmt: skip
         else:
+            # the slow terms once, at the sample's start (the state's and disturbances' of
+            # its first stage), for every stage of the run's and the trust check's steps
+            ctx = plant.slow_context(c.state, params, cs.dist) if per_sample else None
 
             def held(t: Any, y: tuple, dist: Disturbance) -> tuple:
-                return plant.vector_field(t, _clamped(y[0]), cs.u, params, dist)
+                return plant.vector_field(t, _clamped(y[0]), cs.u, params, dist, ctx)
 
             def f(t: Any, y: tuple) -> tuple:
                 return held(t, y, disturbance_at(scenario, t))

@@ -3,10 +3,12 @@
 A plant is a frozen (static) dataclass; its parameters are a ``PlantParams`` pytree. The
 simulator holds the plant input for a whole control sample (zero-order hold) and integrates
 
-    d(state)/dt, flows = plant.vector_field(t, state, u, params, dist)
+    d(state)/dt, flows = plant.vector_field(t, state, u, params, dist, ctx)
 
 where ``flows`` are the power flows the simulator integrates alongside the state (heat in and
-out, hydraulic power), so energies are exact quadratures of the same RK4 steps.
+out, hydraulic power), so energies are exact quadratures of the same RK4 steps, and ``ctx`` is
+the sample's slow context (``Plant.slow_context``: slow, costly terms evaluated once per
+sample; None: every term exact at every stage).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 import abc
 from typing import Any, ClassVar
 
+import jax
 import jax.numpy as jnp
 
 from .._params import PlantParams
@@ -77,30 +80,72 @@ class Flows:
 MOTORING_FLOWS = ("mot_p", "mot_f")
 
 
+#: How the simulator evaluates a plant's slow terms (``SimConfig.air_side``): ``"exact"`` at
+#: every integrator stage (the reference), or ``"per-sample"``: the plant's ``slow_context``
+#: once per control sample, expanded to first order inside it (docs/solvers.md §6.4).
+AIR_SIDE_MODES = ("exact", "per-sample")
+
+
 #: Radiator models (``HydraulicPlant.radiator``): the paper's eq. (2), or the bounded
 #: two-capacity-rate radiator (docs/model.md §1.5).
 RADIATORS = ("paper", "ntu")
 
 
-def _air_side(params: PlantParams, omega_f: Any, Q_o: Any) -> tuple[Any, Any]:
-    """Air capacity rate C_a [W/K] (fan plus ram air) and eps_a C_a [W/K], the conductance from
-    the radiator node to the ambient air."""
+def _air_capacity(params: PlantParams, omega_f: Any, Q_o: Any) -> Any:
+    """Air capacity rate C_a [W/K]: the fan's flow plus ram air."""
     r = params.radiator
-    C_a = r.c_air * jnp.maximum(omega_f, 0.0) + jnp.maximum(Q_o, 0.0) / r.dT_o
+    return r.c_air * jnp.maximum(omega_f, 0.0) + jnp.maximum(Q_o, 0.0) / r.dT_o
+
+
+def _conductance(params: PlantParams, C_a: Any) -> Any:
+    """eps_a C_a [W/K] at air capacity rate C_a: the one formula of the air side."""
+    r = params.radiator
     pos = C_a > 0.0
     C_safe = jnp.where(pos, C_a, 1.0)  # double where: no 0 ** (n - 1) in the gradient
     UA = r.UA * (C_safe / (r.c_air * params.omega_f_max)) ** r.n_air
-    return C_a, jnp.where(pos, -C_safe * jnp.expm1(-UA / C_safe), 0.0)
+    return jnp.where(pos, -C_safe * jnp.expm1(-UA / C_safe), 0.0)
+
+
+@pytree_dataclass
+class AirSideExpansion:
+    """The air-side conductance to first order in C_a about a control sample's start
+    (``air_side_expansion``; ``SimConfig.air_side = "per-sample"``, docs/solvers.md §6.4)."""
+
+    C_a: Any  # air capacity rate at the sample's start [W/K]
+    G_a: Any  # eps_a C_a there [W/K]
+    dG_dC: Any  # d(eps_a C_a)/dC_a there [-]
+
+
+def air_side_expansion(params: PlantParams, omega_f: Any, Q_o: Any) -> AirSideExpansion:
+    """G_a and its slope in C_a at (omega_f, Q_o), one power and one expm1 with their
+    derivative (``jax.jvp``). Expanded in C_a, not omega_f: C_a is linear in both fast inputs
+    (omega_f, and Q_o, which the integrator evaluates at every stage time), so the one slope
+    covers both, and only the smooth part G(C_a) is approximated."""
+    C_a = _air_capacity(params, omega_f, Q_o)
+    G_a, dG = jax.jvp(lambda c: _conductance(params, c), (C_a,), (jnp.ones_like(C_a),))
+    return AirSideExpansion(C_a=C_a, G_a=G_a, dG_dC=dG)
+
+
+def _air_side(params: PlantParams, omega_f: Any, Q_o: Any,
+              expansion: AirSideExpansion | None = None) -> tuple[Any, Any]:  # fmt: skip
+    """Air capacity rate C_a [W/K] (fan plus ram air) and eps_a C_a [W/K], the conductance from
+    the radiator node to the ambient air: exact (``expansion`` None), or G_a0 + G_a1 (C_a -
+    C_a0) from a sample's ``AirSideExpansion`` (its error 1/2 G'' dC_a^2)."""
+    C_a = _air_capacity(params, omega_f, Q_o)
+    if expansion is None:
+        return C_a, _conductance(params, C_a)
+    return C_a, expansion.G_a + expansion.dG_dC * (C_a - expansion.C_a)
 
 
 def thermal_rhs(state: PlantState, params: PlantParams, dist: Disturbance,
-                radiator: str = "paper"):  # fmt: skip
+                radiator: str = "paper", air: AirSideExpansion | None = None):  # fmt: skip
     """The two-node thermal model: returns (dT_e/dt, dT_r/dt, heat leaving the coolant [W]).
 
     ``radiator="paper"``: eqs. (1)-(2), the air takes M2 omega_f (T_e - T_inf) from the radiator
     node whatever the coolant flow, and Q_o is a fixed loss. ``"ntu"``: the coolant brings
     M1 omega_p (T_e - T_r) and the air takes eps_a C_a (T_r - T_inf) from the node, ram air
-    included in C_a, so T_inf <= T_r <= T_e is invariant (docs/model.md §1.5).
+    included in C_a, so T_inf <= T_r <= T_e is invariant (docs/model.md §1.5); ``air``: a
+    sample's ``AirSideExpansion`` in place of the exact air side (ntu only).
     """
     delta = state.dT_e - state.dT_r  # T_e - T_r, exact in deviation coordinates
     q_coolant = params.M1 * state.omega_p * delta
@@ -109,7 +154,7 @@ def thermal_rhs(state: PlantState, params: PlantParams, dist: Disturbance,
         q_out = dist.Q_o + params.M2 * state.omega_f * delta_inf
     else:
         q_coolant = params.M1 * jnp.maximum(state.omega_p, 0.0) * delta
-        _, G_a = _air_side(params, state.omega_f, dist.Q_o)
+        _, G_a = _air_side(params, state.omega_f, dist.Q_o, air)
         q_out = G_a * (state.dT_r + (params.T_ref - dist.T_inf))  # eps_a C_a (T_r - T_inf)
     dTe = (dist.Q_in - q_coolant) / params.C_e
     dTr = (q_coolant - q_out) / params.C_r
@@ -164,11 +209,26 @@ class Plant(abc.ABC):
         del state, params
         return command
 
+    #: How ``simulate`` evaluates the slow terms when ``SimConfig.air_side`` is None (a key
+    #: of ``AIR_SIDE_MODES``): exact at every stage, or from a per-sample expansion
+    #: (``slow_context``, docs/solvers.md §6.4).
+    default_air_side: ClassVar[str] = "exact"
+
     @abc.abstractmethod
     def vector_field(
-        self, t: Any, state: PlantState, u: Any, params: PlantParams, dist: Disturbance
+        self, t: Any, state: PlantState, u: Any, params: PlantParams, dist: Disturbance,
+        ctx: Any = None,
     ) -> tuple[PlantState, Flows]:
-        """Time derivative of the state and the power flows."""
+        """Time derivative of the state and the power flows; ``ctx``: the sample's
+        ``slow_context`` (None: exact)."""
+
+    def slow_context(self, state: PlantState, params: PlantParams, dist: Disturbance) -> Any:
+        """Terms of the vector field that move slowly and cost much, evaluated once at a
+        control sample's start and handed by the simulator to every stage of the sample's
+        sub-steps (``vector_field``'s ``ctx``), for any solver: a pytree, differentiable in
+        the state. The default has none (None)."""
+        del state, params, dist
+        return None
 
     def within_bounds(self, state: PlantState, params: PlantParams) -> Any:
         """Whether ``state`` is physically possible; a step that leaves these bounds has blown up

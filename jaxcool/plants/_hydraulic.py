@@ -28,7 +28,8 @@ import jax.numpy as jnp
 
 from .._motor import load_torque, regulator_flow, steady_pressure, valve_flow
 from .._params import MotorParams, PlantParams
-from ._base import RADIATORS, Flows, Plant, PlantState, sensor_derivative, thermal_rhs
+from ._base import (RADIATORS, AirSideExpansion, Flows, Plant, PlantState, air_side_expansion,
+                    sensor_derivative, thermal_rhs)
 from ._sensors import sensor_init
 
 
@@ -96,10 +97,11 @@ class HydraulicPlant(Plant):
         del state
         return u.X_p * params.pump.x_m, u.X_f * params.fan.x_m
 
-    def drives(self, state: PlantState, x_p: Any, x_f: Any, params: PlantParams,
-               dist: Any) -> tuple[PlantState, Flows]:  # fmt: skip
-        """The thermal model, the sensors and both motor drives at spool openings x_p, x_f."""
-        dTe, dTr, q_out = thermal_rhs(state, params, dist, self.radiator)
+    def drives(self, state: PlantState, x_p: Any, x_f: Any, params: PlantParams, dist: Any,
+               air: AirSideExpansion | None = None) -> tuple[PlantState, Flows]:  # fmt: skip
+        """The thermal model, the sensors and both motor drives at spool openings x_p, x_f;
+        ``air``: the sample's air-side expansion (None: exact)."""
+        dTe, dTr, q_out = thermal_rhs(state, params, dist, self.radiator, air)
         dwp, dPp, hyd_p, sup_p = motor_rhs(state.omega_p, state.P_Lp, x_p, params.pump,
                                            params.omega_p_max)  # fmt: skip
         dwf, dPf, hyd_f, sup_f = motor_rhs(state.omega_f, state.P_Lf, x_f, params.fan,
@@ -108,9 +110,17 @@ class HydraulicPlant(Plant):
                        sensor=sensor_derivative(state, params, dist))  # fmt: skip
         return d, motor_flows(dist.Q_in, q_out, (hyd_p, hyd_f), (sup_p, sup_f))
 
-    def vector_field(self, t, state, u, params, dist):
+    def vector_field(self, t, state, u, params, dist, ctx=None):
         x_p, x_f = self.openings(state, u, params)
-        return self.drives(state, x_p, x_f, params, dist)
+        return self.drives(state, x_p, x_f, params, dist, ctx)
+
+    def slow_context(self, state: PlantState, params: PlantParams,
+                     dist: Any) -> AirSideExpansion | None:  # fmt: skip
+        """The bounded radiator's air-side conductance and its slope at the sample's start
+        (``air_side_expansion``); eq. (2)'s air side is linear in omega_f and needs none."""
+        if self.radiator != "ntu":
+            return None
+        return air_side_expansion(params, state.omega_f, dist.Q_o)
 
     def stiffest_rate(self, params: PlantParams) -> Any:
         """The load-pressure mode with the make-up check valve open, 2 beta (G_cv + C_im) /

@@ -51,7 +51,8 @@ class PaperPlant(Plant):
             sensor=sensor_init(c(init.T_e - params.T_ref), c(init.T_r - params.T_ref)),
         )  # fmt: skip
 
-    def vector_field(self, t, state, u, params, dist):
+    def vector_field(self, t, state, u, params, dist, ctx=None):
+        del ctx  # eq. (2)'s air side is linear: no slow context
         dTe, dTr, q_out = thermal_rhs(state, params, dist, "paper")
         rates, hyd, sup = [], [], []
         for motor, omega, X in ((params.pump, state.omega_p, u.X_p),

@@ -109,11 +109,11 @@ class ValvePlant(HydraulicPlant):
         return (voltage_for_opening(command.X_p, params.pump),
                 voltage_for_opening(command.X_f, params.fan))  # fmt: skip
 
-    def vector_field(self, t, state, u, params, dist):
+    def vector_field(self, t, state, u, params, dist, ctx=None):
         V_p, V_f = u
         dvp, x_p = valve_rhs(state.valve_p, V_p, state.P_Lp, params.pump)
         dvf, x_f = valve_rhs(state.valve_f, V_f, state.P_Lf, params.fan)
-        d, flows = self.drives(state, x_p, x_f, params, dist)
+        d, flows = self.drives(state, x_p, x_f, params, dist, ctx)
         return dataclasses.replace(d, valve_p=dvp, valve_f=dvf), flows
 
 
