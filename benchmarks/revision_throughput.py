@@ -3,6 +3,7 @@
     python benchmarks/revision_throughput.py 5b1a8cc HEAD --horizon 10 --batch 64
     python benchmarks/revision_throughput.py HEAD --plant hydraulic/eq2   # the paper's radiator
     python benchmarks/revision_throughput.py HEAD --set sensor.sigma_P=0 --no-trust-check
+    python benchmarks/revision_throughput.py HEAD --air-side exact --air-side per-sample
 
 For each revision, its ``jaxcool`` package (``git archive``) runs the same loop: the first
 ``--horizon`` seconds of paper-test2, the ``--plant`` (default hydraulic), backstepping with its default gains,
@@ -33,11 +34,12 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp
 import jaxcool as jc
 H, B, name, sets, trust = float(sys.argv[1]), int(sys.argv[2]), sys.argv[3], json.loads(sys.argv[4]), sys.argv[5] == "1"
+extra = json.loads(sys.argv[6])
 sc = dataclasses.replace(jc.get_scenario("paper-test2"), duration=H)
 plant, ctrl = jc.get_plant(name), jc.get_controller("backstepping")
 p = jc.with_overrides(jc.bench(), sets) if sets else jc.bench()
 g = ctrl.default_gains()
-cfg = jc.SimConfig(noise=True) if trust else jc.SimConfig(noise=True, trust_check=False)
+cfg = jc.SimConfig(noise=True, **extra) if trust else jc.SimConfig(noise=True, trust_check=False, **extra)
 pb = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x), (B,) + jnp.shape(x)), p)
 keys = jax.random.split(jax.random.PRNGKey(0), B)
 def run(pb, g, keys):
@@ -56,7 +58,8 @@ print(json.dumps({"compile_s": compile_s, "run_s": best, "samples_per_s": B * n 
 """
 
 
-def measure(rev: str, horizon: float, batch: int, plant: str, sets: dict, trust: bool) -> dict:
+def measure(rev: str, horizon: float, batch: int, plant: str, sets: dict, trust: bool,
+            air_side: str | None = None) -> dict:  # fmt: skip
     sha = subprocess.run(["git", "rev-parse", "--short", rev], cwd=ROOT, check=True,
                          capture_output=True, text=True).stdout.strip()  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
@@ -66,9 +69,11 @@ def measure(rev: str, horizon: float, batch: int, plant: str, sets: dict, trust:
             t.extractall(tmp, filter="data")
         env = {**os.environ, "PYTHONPATH": tmp, "JAX_COMPILATION_CACHE_DIR": ""}
         out = subprocess.run([sys.executable, "-c", CHILD, str(horizon), str(batch), plant,
-                              json.dumps(sets), "1" if trust else "0"], env=env,
+                              json.dumps(sets), "1" if trust else "0",
+                              json.dumps({"air_side": air_side} if air_side else {})], env=env,
                              cwd=tmp, check=True, capture_output=True, text=True).stdout  # fmt: skip
-    return {"revision": sha, **json.loads(out.strip().splitlines()[-1])}
+    label = sha + (f" air_side={air_side}" if air_side else "")
+    return {"revision": label, **json.loads(out.strip().splitlines()[-1])}
 
 
 def main() -> None:
@@ -81,10 +86,13 @@ def main() -> None:
                     help="a parameter override (jaxcool.with_overrides; revisions that have it)")
     ap.add_argument("--no-trust-check", action="store_true",
                     help="SimConfig(trust_check=False) (revisions that have it)")
+    ap.add_argument("--air-side", action="append", default=None, metavar="MODE",
+                    help="SimConfig(air_side=MODE), repeatable: each revision once per mode "
+                         "(revisions that have it; default: the revision's own)")  # fmt: skip
     a = ap.parse_args()
     sets = {k: float(v) for k, v in (x.split("=", 1) for x in a.set)}
-    rows = [measure(r, a.horizon, a.batch, a.plant, sets, not a.no_trust_check)
-            for r in a.revisions]  # fmt: skip
+    rows = [measure(r, a.horizon, a.batch, a.plant, sets, not a.no_trust_check, mode)
+            for r in a.revisions for mode in (a.air_side or [None])]  # fmt: skip
     print("| revision | compile [s] | run [s] | samples/s | s per 600 s trajectory | mean P_sys [W] |")
     print("|---|---|---|---|---|---|")
     for r in rows:

@@ -6,6 +6,7 @@ with and without the trust check. Compile timed apart; each figure the fastest o
 ``--repeats`` runs.
 
     python benchmarks/sample_overhead.py --horizon 60
+    python benchmarks/sample_overhead.py --cases rk4:40:1 --air-side exact --air-side per-sample
 """
 
 from __future__ import annotations
@@ -28,11 +29,20 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--horizon", type=float, default=60.0)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--cases", default=None, metavar="SOLVER:M:CHECK,...",
+                    help="a subset of the cases, e.g. rk4:40:1 (CHECK 1: trust check on)")
+    ap.add_argument("--air-side", action="append", default=None, metavar="MODE",
+                    help="SimConfig(air_side=MODE), repeatable: each case once per mode "
+                         "(default: the plant's own)")  # fmt: skip
     a = ap.parse_args(argv)
+    cases = CASES
+    if a.cases:
+        cases = [(s, int(m), c == "1") for s, m, c in (x.split(":") for x in a.cases.split(","))]
     st = resolve("hydraulic", "backstepping", "bench", "paper-test2", duration=a.horizon)
     key = jax.random.PRNGKey(0)
-    for solver, m, check in CASES:
-        cfg = jc.SimConfig(solver=solver, substeps=m, noise=True, trust_check=check)
+    for (solver, m, check), mode in ((c, md) for c in cases for md in (a.air_side or [None])):
+        cfg = jc.SimConfig(solver=solver, substeps=m, noise=True, trust_check=check,
+                           air_side=mode)  # fmt: skip
 
         def run(k, cfg=cfg):
             tr = jc.simulate(st.plant, st.controller, st.params, st.gains, st.scenario, k, cfg)
@@ -47,7 +57,8 @@ def main(argv=None) -> int:
             jax.block_until_ready(exe(key))
             best = min(best, time.perf_counter() - t0)
         n = jc._simulate.n_samples(st.scenario, cfg)
-        print(f"{solver}:{m} trust_check={check}: {best:.3f} s per {a.horizon:g} s "
+        print(f"{solver}:{m} trust_check={check} air_side={cfg.air_side}: {best:.3f} s per "
+              f"{a.horizon:g} s "
               f"({best / n * 1e6:.1f} us/sample), compile {comp:.1f} s", flush=True)  # fmt: skip
     return 0
 
