@@ -28,8 +28,16 @@ import jax.numpy as jnp
 
 from .._motor import load_torque, regulator_flow, steady_pressure, valve_flow
 from .._params import MotorParams, PlantParams
-from ._base import (RADIATORS, AirSideExpansion, Flows, Plant, PlantState, air_side_expansion,
-                    sensor_derivative, thermal_rhs)
+from ._base import (
+    RADIATORS,
+    AirSideExpansion,
+    Flows,
+    Plant,
+    PlantState,
+    air_side_expansion,
+    sensor_derivative,
+    thermal_rhs,
+)
 from ._sensors import sensor_init
 
 
