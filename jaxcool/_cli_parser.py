@@ -39,6 +39,11 @@ def _common(sp: argparse.ArgumentParser, default_out: str, resume: bool = False,
                         help="sampled: the law once per 5 ms sample, its command held "
                              "(default); continuous: the law at every integrator stage, the "
                              "sensor noise held over its 5 ms sample (docs/solvers.md §9)")
+        sp.add_argument("--air-side", metavar="MODE", default=None,
+                        help="the radiator's air-side conductance: exact (at every integrator "
+                             "stage, the reference) or per-sample (once per 5 ms sample, to "
+                             "first order inside it; docs/solvers.md §6.4); default: the "
+                             "plant's")  # fmt: skip
     sp.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

@@ -97,10 +97,12 @@ def _solver(name: str | None) -> dict[str, str]:
 
 def _control(args: argparse.Namespace, file_sim: dict[str, Any] | None = None) -> dict[str, Any]:
     """The ``[sim]`` entries of ``--gains FILE``'s ``sim`` table (``control``), then of
-    ``--control`` (which wins)."""
+    ``--control`` and ``--air-side`` (which win; ``SimConfig`` checks the values)."""
     out = dict(file_sim or {})
     if args.control is not None:
         out["control"] = args.control
+    if args.air_side is not None:
+        out["air_side"] = args.air_side
     return out
 
 
@@ -286,7 +288,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     solver = _solver(args.solver).get("solver")
     out = _out(args)
     res = reproduce(args.study, out, duration=args.duration, settle=args.settle, solver=solver,
-                    control=args.control, progress=not args.no_progress)  # fmt: skip
+                    control=args.control, air_side=args.air_side,
+                    progress=not args.no_progress)  # fmt: skip
     _notify(res.get("notices", ()))
     print((out / "report.md").read_text())
     print(f"results in {out}/")
