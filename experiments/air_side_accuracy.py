@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -152,8 +153,7 @@ def main(argv=None) -> int:
             print(f"  [{case} {label}: run {w:.1f} s (exact {w_ex:.1f} s), compile {c:.1f} s "
                   f"(exact {c_ex:.1f} s)]", flush=True)
     if a.out:
-        with open(a.out, "w") as fh:
-            fh.write("\n".join(lines) + "\n")
+        Path(a.out).write_text("\n".join(lines) + "\n")
     return 0
 
 
