@@ -38,7 +38,8 @@ from jaxcool.setup import resolve  # noqa: E402
 
 CASES = ",".join(f"{s}/hydraulic/{c}" for s in ("paper-test2", "paper-fig3", "cold-start",
                                                  "drive-cycle")
-                 for c in ("backstepping", "pid", "pwm"))  # fmt: skip
+                 for c in ("backstepping", "pid", "pwm")) + "".join(
+    f",paper-test2/hydraulic+valves/{c}" for c in ("backstepping", "pid"))  # fmt: skip
 #: the issue's accuracy targets, and a tenth of them (the bar for a default, docs/solvers.md §6.4)
 TARGETS = {"dT": 0.01, "deta": 0.01, "dP": 0.5, "dw": 0.01}
 
