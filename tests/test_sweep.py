@@ -369,8 +369,13 @@ def test_gradient_sensitivity_matches_finite_differences(base):
                            controller_params=p0)  # fmt: skip
         return float(jc.metrics(traj)["rms_error_settled_K"])
 
-    for name, h in (("M2", 1e-4), ("scenario.T_inf", 1e-3), ("C_e", 1.0), ("noise.sigma", 1e-5)):
+    # noise.sigma's step: the rms error is curved in it, so a 1e-5 step's central difference is
+    # 2.2e-5 off the gradient and a 1e-6 step's 9.4e-8 (measured on this sample): truncation,
+    # not a gradient error, so the step is 1e-6
+    for name, h in (("radiator.UA", 1e-2), ("scenario.T_inf", 1e-3), ("C_e", 1.0),
+                    ("noise.sigma", 1e-6)):
         fd = (rms(name, h) - rms(name, -h)) / (2 * h)
         assert math.isclose(sens["grad"][name][0], fd, rel_tol=1e-6), (name, fd)
-    std = np.std(base.values["M2"])
-    assert math.isclose(sens["per_std"]["M2"][0], sens["grad"]["M2"][0] * std, rel_tol=1e-12)
+    std = np.std(base.values["radiator.UA"])
+    assert math.isclose(sens["per_std"]["radiator.UA"][0], sens["grad"]["radiator.UA"][0] * std,
+                        rel_tol=1e-12)
