@@ -142,8 +142,13 @@ def test_cli_control_flag_and_gain_file_sim_table(tmp_path, capsys):
     f.write_text(json.dumps({"controller": "backstepping-paper", "sim": {"control": "continuous"},
                              "gains": {"K_p": 20.0}}))
     sim = load_gains_file(f).sim
-    assert _control(argparse.Namespace(control=None), sim) == {"control": "continuous"}
-    assert _control(argparse.Namespace(control="sampled"), sim) == {"control": "sampled"}
+    def flags(control=None, air_side=None):  # the two flags _control reads, as parsed
+        return argparse.Namespace(control=control, air_side=air_side)
+
+    assert _control(flags(), sim) == {"control": "continuous"}
+    assert _control(flags("sampled"), sim) == {"control": "sampled"}
+    assert _control(flags("sampled", "per-sample"), sim) == {"control": "sampled",
+                                                             "air_side": "per-sample"}
     f.write_text(json.dumps({"gains": {"K_p": 20.0}, "sim": {"mode": "continuous"}}))
     with pytest.raises(ValueError, match=r"g.json: sim: unknown field\(s\) mode; valid: .*control"):
         load_gains_file(f)
