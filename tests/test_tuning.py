@@ -603,9 +603,13 @@ def test_a_new_learning_rate_does_not_recompile_the_step(tmp_path):
     s1 = build(_cfg(tmp_path, optimizer={"learning_rate": 0.3}))
     s2 = build(_cfg(tmp_path, optimizer={"learning_rate": 0.15}))
     assert s1.step.func is s2.step.func
-    moves = []
+    # the step is cached per problem and optimiser, so other tests in this worker may have
+    # compiled it already (for other argument shapes): what counts is that the second rate
+    # adds no entry to the cache the first one left
+    moves, sizes = [], []
     for s in (s1, s2):
         state = iterate(s, initial_state(s), new_record(s), 1)
         moves.append(np.asarray(state.theta - s.theta0))
-    assert s1.step.func._cache_size() == 1
+        sizes.append(s.step.func._cache_size())
+    assert sizes[1] == sizes[0], sizes
     np.testing.assert_allclose(moves[1], 0.5 * moves[0], rtol=1e-9)
