@@ -14,8 +14,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding
-from jax.sharding import PartitionSpec as P
+from jax.sharding import NamedSharding
 from tqdm import tqdm
 
 from .._batch import varying_scenario_leaves
@@ -42,6 +41,7 @@ from ._shard import (
     per_sample_bytes,
     plan_chunk,
     prepare,
+    sample_shardings,
 )
 from ._stats import envelope, summarize
 
@@ -275,8 +275,7 @@ def _gradient_runner(plant: Plant, controller: Controller, config: SimConfig,
 
     # Forward mode: one tangent per sampled quantity, vectorised; its memory does not grow
     # with the duration, and for ~25 quantities it compiles and runs faster than reverse mode.
-    row = NamedSharding(Mesh(np.asarray(devices, dtype=object), ("samples",)), P("samples"))
-    rep = NamedSharding(row.mesh, P())
+    row, rep = sample_shardings(devices)
     grad = jax.vmap(jax.jacfwd(one, has_aux=True), in_axes=(0, 0, None, None, None, None))
     return jax.jit(grad, in_shardings=(row, row, rep, rep, rep, rep)), row
 

@@ -120,12 +120,18 @@ def run_chunk(plant: Plant, controller: Controller, config: SimConfig, stride: i
                           reduce=lambda tr: reduce(tr, stride))  # fmt: skip
 
 
+def sample_shardings(devices: tuple) -> tuple[NamedSharding, NamedSharding]:
+    """The sweep's two shardings over ``devices``: one row per sample split over a 1-D
+    "samples" mesh, and replicated (parameters, gains, keys)."""
+    mesh = Mesh(np.asarray(devices, dtype=object), ("samples",))
+    return NamedSharding(mesh, P("samples")), NamedSharding(mesh, P())
+
+
 @functools.lru_cache(maxsize=16)
 def runner(plant: Plant, controller: Controller, config: SimConfig, stride: int,
             key_impl: str | None, matched: bool, treedef: Any, flags: tuple[bool, ...],
             devices: tuple, kind: str = "sweep") -> tuple[Any, NamedSharding, NamedSharding]:  # fmt: skip
-    mesh = Mesh(np.asarray(devices, dtype=object), ("samples",))
-    row, rep = NamedSharding(mesh, P("samples")), NamedSharding(mesh, P())
+    row, rep = sample_shardings(devices)
     fn = functools.partial(run_chunk, plant, controller, config, stride, key_impl, matched,
                            treedef, flags, kind)  # fmt: skip
     shardings = (row, row, rep, rep, rep, row, row, rep)
