@@ -204,7 +204,8 @@ def curve(args: argparse.Namespace) -> None:
 
 def static_top(params) -> tuple[float, float]:
     """The drives' speed limits [rad/s] (``Plant`` hardware: ``reachable_speed``)."""
-    return (float(steady.speed_limits(params)[0]), float(steady.speed_limits(params)[1]))
+    top_p, top_f = steady.speed_limits(params)
+    return float(top_p), float(top_f)
 
 
 def measured_points() -> dict:

@@ -52,8 +52,9 @@ class Options:
     """How the studies run: ``duration``/``settle`` [s] override every scenario's (a short
     smoke run; the report then says so), ``solver``: a ``jaxcool.SOLVERS`` name; ``control``:
     the controller mode (``SimConfig.control``) of every run that does not fix its own;
-    ``air_side``: ``SimConfig.air_side`` of every sampled run (None: the plant's); ``tick`` is called after each run (the progress bar) with its label; ``notices`` collects
-    moved settling times."""
+    ``air_side``: ``SimConfig.air_side`` of every sampled run (None: the plant's); ``tick``
+    is called after each run (the progress bar) with its label; ``notices`` collects moved
+    settling times."""
 
     duration: float | None = None
     settle: float | None = None
