@@ -77,14 +77,26 @@ def hold(x, X, m):
     return jax.lax.scan(step, x, None, NSUB)[0]
 
 
-def backstepping(k, x, target, noise, xi, m_ctrl, gains):
-    """The speed loop with its integral action, as a controller would run it."""
+def _speed_loop(x, target, noise, xi, m_ctrl, gains, hold_unreachable):
     K_w, K_P, K_I, K_IP = gains
     omega = x[0] + noise
     c, c_dot, q_off = integral_action(xi[0], xi[1], target - omega, K_I, K_IP)
     out = motor_speed_law(target, 0.0, omega, x[1], m_ctrl, K_w, K_P, c, S, c_dot, q_off)
-    new = integral_update(LoopIntegrators(xi[0], xi[1]), out, TS)
-    return out.X, jnp.stack([new.xi_w, new.xi_P]), out.limit
+    new = integral_update(LoopIntegrators(xi[0], xi[1]), out, TS, hold_unreachable)
+    return out, jnp.stack([new.xi_w, new.xi_P])
+
+
+def backstepping(k, x, target, noise, xi, m_ctrl, gains):
+    """The speed loop with its integral action, as a controller would run it."""
+    out, xi = _speed_loop(x, target, noise, xi, m_ctrl, gains, True)
+    return out.X, xi, out.limit
+
+
+def backstepping_hold_x_only(k, x, target, noise, xi, m_ctrl, gains):
+    """``backstepping`` whose integrators hold on the X clip only (``hold_unreachable=False``);
+    returns the P_Ld-unreachable flag as its limit."""
+    out, xi = _speed_loop(x, target, noise, xi, m_ctrl, gains, False)
+    return out.X, xi, out.unreachable
 
 
 def paper_law(k, x, target, noise, xi, m_ctrl, gains):
@@ -326,6 +338,54 @@ def test_integral_action_removes_model_errors(name):
     with_i, _ = simulate(backstepping, m_plant, m, ROBUST[name], jnp.asarray(w), targets, noise(n))
     assert abs(float(jnp.mean(without[-200:])) - w) > 5.0  # the proportional law is off ...
     assert abs(float(jnp.mean(with_i[-200:])) - w) < 0.05  # ... the integrals remove it
+
+
+def test_integral_update_holds_as_designed_by_default():
+    """The default hold (X clipped or P_Ld unreachable) is the rule ``limit == 0`` runs, as the
+    law had it, for every combination of the two flags; hold_unreachable=False holds on the
+    clip only, and a traced flag gives the same as a Python bool."""
+    xi = LoopIntegrators(jnp.asarray(1.0), jnp.asarray(2.0))
+    m, gains, w = MOTORS["fan"]
+    for omega, P_L in ((w, 4.5e5), (0.0, 0.0), (w - 20.0, 4.5e5), (w + 60.0, 6e6)):
+        out = motor_speed_law(w, 0.0, omega, P_L, m, 1.45, gains[1], 0.0, S)
+        run = out.limit == 0
+        old = LoopIntegrators(xi.xi_w + TS * jnp.where(run, out.eta_w, 0.0),
+                              xi.xi_P + TS * jnp.where(run, out.eta_P, 0.0))  # fmt: skip
+        new = integral_update(xi, out, TS)
+        assert float(new.xi_w) == float(old.xi_w) and float(new.xi_P) == float(old.xi_P)
+        free = integral_update(xi, out, TS, hold_unreachable=False)
+        traced = jax.jit(lambda h, o=out: integral_update(xi, o, TS, hold_unreachable=h))(False)
+        assert float(free.xi_w) == float(traced.xi_w)
+        moved = float(free.xi_w) != float(xi.xi_w)
+        assert moved == (float(out.clipped) == 0.0 and float(out.eta_w) != 0.0)
+    # the cases above include each flag alone: unreachable but not clipped, and clipped
+    outs = [motor_speed_law(w, 0.0, om, P_L, m, 1.45, gains[1], 0.0, S)
+            for om, P_L in ((w - 20.0, 4.5e5), (0.0, 0.0))]
+    assert float(outs[0].unreachable) == 1.0 and float(outs[0].clipped) == 0.0
+    assert float(outs[1].clipped) == 1.0
+
+
+def test_unreachable_hold_latches_a_model_error_and_hold_x_only_removes_it():
+    """A stiff fan loop (K_w = 1.45, the vehicle front's tuned K_f) on a valve 30 % weaker than
+    its model, from 0.8x the target: the default anti-windup, which also holds on P_Ld above
+    P_S - dP_min, freezes the integrators at a steady error whose K_w e keeps P_Ld there; the
+    same loop holding on the X clip only removes the error."""
+    m, _, w = MOTORS["fan"]
+    m_plant = replace(m, w=0.7 * m.w)
+    gains = (1.45, *ROBUST["fan"][1:])
+    n = int(12.0 / TS)
+    targets = jnp.full(n, w)
+    w0 = jnp.asarray(0.8 * w)
+
+    held, lim_held = simulate(backstepping, m_plant, m, gains, w0, targets, noise(n))
+    free, unr_free = simulate(backstepping_hold_x_only, m_plant, m, gains, w0, targets, noise(n))
+    assert float(jnp.mean(held[-200:])) < w - 10.0  # latched (15.4 rad/s) below the target ...
+    assert float(jnp.min(lim_held[-200:])) >= 1.0  # ... with a limit acting on every sample
+    # held on the X clip only: the integrators remove it, with the slow tail of the fan's
+    # integral rate (docs/backstepping-design.md §3.5: +0.9 rad/s at 4 s, +0.3 at 12 s)
+    late, mid = (abs(float(jnp.mean(free[k - 200:k])) - w) for k in (n, n // 2))
+    assert late < 0.5 and late < 0.6 * mid
+    assert float(jnp.max(unr_free[n // 2:])) == 0.0  # and P_Ld is back within the supply
 
 
 # ---------------------------------------------------------------------------------------------

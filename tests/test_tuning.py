@@ -302,6 +302,26 @@ def test_zero_gain_cannot_be_tuned_in_log_space(tmp_path):
         build(cfg)
 
 
+def test_switch_gain_is_refused_as_tuned_and_off_its_two_values():
+    """backstepping's hold_X_only selects the speed loops' anti-windup: a switch (0 or 1), set
+    in gains.initial or by --gain, never tuned (no gradient flows through it)."""
+    from jaxcool import get_controller
+    from jaxcool.setup import resolve_gains
+
+    base = {"run": {"controller": "backstepping"}, "scenario": [{"name": "paper-test2"}]}
+    with pytest.raises(ConfigError, match=r"gains.tune = .*hold_X_only is a switch"):
+        parse_config({**base, "gains": {"tune": ["K_e", "hold_X_only"]}})
+    with pytest.raises(ConfigError, match=r"gains.initial.hold_X_only = 0.5: is a switch"):
+        parse_config({**base, "gains": {"tune": ["K_e"], "initial": {"hold_X_only": 0.5}}})
+    cfg = parse_config({**base, "gains": {"tune": ["K_e"], "initial": {"hold_X_only": 1.0}}})
+    assert cfg.initial == {"hold_X_only": 1.0}
+    ctrl = get_controller("backstepping")
+    with pytest.raises(ValueError, match="hold_X_only = 2.0: is a switch.*valid: 0 or 1"):
+        resolve_gains(ctrl, {"hold_X_only": 2.0})
+    assert resolve_gains(ctrl, {"hold_X_only": 1.0}).hold_X_only == 1.0
+    assert ctrl.default_gains().hold_X_only == 0.0  # the law as designed
+
+
 def test_cli_tune_writes_results_and_bad_config_exits_2(tmp_path, capsys):
     cfgfile = tmp_path / "t.toml"
     cfgfile.write_text(PID_TOML.replace("iterations = 4", "iterations = 2"))

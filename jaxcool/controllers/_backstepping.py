@@ -45,6 +45,7 @@ from ._speed_loops import (
     SpeedLoopSettings,
     integral_action,
     integral_update,
+    integrators_held,
     motor_speed_law,
 )
 
@@ -72,6 +73,10 @@ class CorrectedGains:
     # (bounded: docs/tuning.md, "Set-points"):
     T_vro: Any = 317.0  # radiator set-point offset [K] (Table 2)
     omega_po: Any = 0.0  # nominal (and minimum) pump speed [rad/s]; 0: the plant's omega_po
+    # Anti-windup of the speed loops' integrators (a switch, 0 or 1; docs/backstepping-design.md
+    # §3.5): 0 holds them while X is clipped or P_Ld is above P_S - dP_min (the law as
+    # designed), 1 while X is clipped only (the P_Ld hold can latch a steady speed error).
+    hold_X_only: Any = 0.0
 
     def pump_loop(self) -> tuple[Any, Any, Any, Any]:
         """The pump loop's (K_w, K_P, K_I, K_IP)."""
@@ -114,6 +119,7 @@ class Backstepping(Controller):
     #: Gains that are design set-points, not loop gains: the tuner bounds them (a scaled
     #: sigmoid) instead of working in their log, and tunes them only when named.
     setpoints: ClassVar[tuple[str, ...]] = ("T_vro", "omega_po")
+    switches: ClassVar[tuple[str, ...]] = ("hold_X_only",)
     delta1: float = 0.5  # floor of T_e - T_r [K]
     delta2: float = 2.0  # floor of T_e - T_inf [K]
     theta: float = 2.0e4  # weight of the speed loops in V [K] (design doc §4.2)
@@ -157,6 +163,7 @@ class Backstepping(Controller):
         settings = SpeedLoopSettings(mu=self.mu, dP_min=self.dP_min)
         omega_pd = soft_rate_limit(th.omega_pd, state.omega_pd, started, gains.rate_p, dt)
         omega_fd = soft_rate_limit(th.omega_fd, state.omega_fd, started, gains.rate_f, dt)
+        hold_unreachable = gains.hold_X_only <= 0  # the speed loops' anti-windup
 
         def loop(motor, target, omega, P_L, gamma, xi, loop_gains):
             K_w, K_P, K_I, K_IP = loop_gains
@@ -164,7 +171,7 @@ class Backstepping(Controller):
             out = motor_speed_law(target, 0.0, omega, P_L, motor, K_w, K_P,
                                   gamma / self.theta + c_I, settings, coupling_dot=c_I_dot,
                                   flow_offset=Q_I)  # fmt: skip
-            return out, integral_update(xi, out, dt)
+            return out, integral_update(xi, out, dt, hold_unreachable)
 
         pump, xi_p = loop(params.pump, omega_pd, meas.omega_p, meas.P_Lp, gamma_p, state.pump,
                           gains.pump_loop())  # fmt: skip
@@ -187,6 +194,10 @@ class Backstepping(Controller):
             "case": th.case.astype(dtype), "omega_pd": omega_pd, "omega_fd": omega_fd,
             "T_vr": th.T_vr, "u_e": th.u_e, "F": th.F, "P_Ldp": pump.P_Ld, "P_Ldf": fan.P_Ld,
             TARGET_EXCESS: excess.astype(dtype),
+            # which integrators the anti-windup held at this sample (1.0) or ran (0.0)
+            "held_e": clipped.astype(dtype),
+            "held_p": integrators_held(pump, hold_unreachable).astype(dtype),
+            "held_f": integrators_held(fan, hold_unreachable).astype(dtype),
         }  # fmt: skip
         new = CorrectedState(pump=xi_p, fan=xi_f, filt=filt, xi_e=xi_e, omega_pd=omega_pd,
                              omega_fd=omega_fd)  # fmt: skip

@@ -38,6 +38,9 @@ class Controller(abc.ABC):
     positive_gains: ClassVar[tuple[str, ...]] = ()
     #: Gains that may be zero (the term is switched off) but never negative.
     nonnegative_gains: ClassVar[tuple[str, ...]] = ()
+    #: Gains that select a structure, 0 or 1, not a value: refused otherwise, and never tuned
+    #: (no gradient flows through a switch).
+    switches: ClassVar[tuple[str, ...]] = ()
 
     @abc.abstractmethod
     def default_gains(self) -> Any:

@@ -161,7 +161,9 @@ class SpeedLawOutput:
     eta_P: Any  # pressure error P_Ld - P_L [Pa]
     omega_dot: Any  # model acceleration from the measured P_L and omega [rad/s^2]
     guard: Any  # 1.0 when the dP_min guard acted
-    limit: Any  # number of limits that acted (X clipped; P_Ld above P_S - dP_min)
+    limit: Any  # number of limits that acted: ``clipped + unreachable``
+    clipped: Any  # 1.0 when X was clipped to [0, 1]
+    unreachable: Any  # 1.0 when P_Ld was above P_S - dP_min
 
 
 @pytree_dataclass
@@ -260,6 +262,8 @@ def motor_speed_law(
         omega_dot=omega_dot,
         guard=guarded.astype(dtype),
         limit=clipped.astype(dtype) + unreachable.astype(dtype),
+        clipped=clipped.astype(dtype),
+        unreachable=unreachable.astype(dtype),
     )
 
 
@@ -278,12 +282,21 @@ def integral_action(xi_w: Any, xi_P: Any, eta_w: Any, K_I: Any, K_IP: Any) -> tu
     return K_I * xi_w, K_I * eta_w, K_IP * xi_P
 
 
-def integral_update(xi: LoopIntegrators, law_out: SpeedLawOutput, dt: Any) -> LoopIntegrators:
-    """Advance the integrator states by one control sample (forward Euler, ``dt`` [s]).
+def integrators_held(law_out: SpeedLawOutput, hold_unreachable: Any = True) -> Any:
+    """Whether the integrator states hold at this sample (bool): the conditional integration
+    that is their anti-windup. They hold while X is clipped, because the law is not realised
+    then, and, with ``hold_unreachable`` (the default; a bool, or a traced bool so that it can
+    be a gain), while P_Ld is above P_S - dP_min. That second hold can latch: a steady speed
+    error e from a model error that only the integrators remove keeps K_w e, and so P_Ld, above
+    the supply while the valve itself is not clipped (docs/backstepping-design.md §3.5).
+    Without it the states hold on the X clip only."""
+    return (law_out.clipped > 0) | ((law_out.unreachable > 0) & hold_unreachable)
 
-    Conditional integration is the anti-windup: the states hold while a limit acts (X clipped,
-    or P_Ld unreachable), because the law is not realised then.
-    """
-    run = law_out.limit == 0
-    return LoopIntegrators(xi_w=xi.xi_w + dt * jnp.where(run, law_out.eta_w, 0.0),
-                           xi_P=xi.xi_P + dt * jnp.where(run, law_out.eta_P, 0.0))  # fmt: skip
+
+def integral_update(xi: LoopIntegrators, law_out: SpeedLawOutput, dt: Any,
+                    hold_unreachable: Any = True) -> LoopIntegrators:  # fmt: skip
+    """Advance the integrator states by one control sample (forward Euler, ``dt`` [s]), unless
+    ``integrators_held`` (the anti-windup)."""
+    held = integrators_held(law_out, hold_unreachable)
+    return LoopIntegrators(xi_w=xi.xi_w + dt * jnp.where(held, 0.0, law_out.eta_w),
+                           xi_P=xi.xi_P + dt * jnp.where(held, 0.0, law_out.eta_P))  # fmt: skip

@@ -330,6 +330,10 @@ def parse_config(data: dict[str, Any], source: str = "") -> TuneConfig:
                                  f"'{kw['controller']}'; valid: {', '.join(names)}")  # fmt: skip
     if len(set(tune)) != len(tune):
         raise gains.fail("tune", f" = {tune!r}: repeats a gain")
+    switches = getattr(ctrl_cls, "switches", ())
+    if any(t in switches for t in tune):
+        raise gains.fail("tune", f" = {tune!r}: {', '.join(t for t in tune if t in switches)} "
+                                 "is a switch (0 or 1), not tunable; set it in gains.initial")  # fmt: skip
     kw["tune"] = tuple(tune)
 
     btab = gains.table("bounds", names)
@@ -356,8 +360,12 @@ def parse_config(data: dict[str, Any], source: str = "") -> TuneConfig:
         check_keys(where(source, tab.path), tab.data, names)
         pos = ctrl_cls.positive_gains
         # a gain tuned in log space must be > 0, and the law needs some positive (Controller)
-        return {k: tab.number(k, lo=0.0, lo_open=(k in tune and k not in bounded) or k in pos)
-                for k in tab.data}  # fmt: skip
+        out = {k: tab.number(k, lo=0.0, lo_open=(k in tune and k not in bounded) or k in pos)
+               for k in tab.data}  # fmt: skip
+        bad = [k for k in out if k in switches and out[k] not in (0, 1)]
+        if bad:
+            raise tab.fail(bad[0], f" = {out[bad[0]]!r}: is a switch; valid: 0 or 1")
+        return out
 
     kw["initial"] = gain_table(gains.table("initial"))
     kw["starts"] = tuple(gain_table(t) for t in gains.tables("starts"))
