@@ -90,6 +90,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", default="paper-test2")
     ap.add_argument("--runs", type=Path, default=Path("runs/front-check"),
                     help="where the simulate folders go (not under --out: they are large)")
+    ap.add_argument("--merge", type=Path, action="append", default=[],
+                    help="an earlier front_check's front.json whose points join this front "
+                         "(as measured there, not rerun), e.g. its expensive end")
     a = ap.parse_args(argv)
     for d in (a.out / "front.json", a.runs):
         if d.exists():
@@ -110,18 +113,30 @@ def main(argv: list[str] | None = None) -> int:
                        "p_sys_W": m["p_sys_W"], "bound_W": _bound_at(m["eta_ess_K"]),
                        "saturation_fraction": m.get("saturation_fraction"),
                        "valve_travel_f_per_s": m.get("valve_travel_f_per_s")})  # fmt: skip
+    for f in a.merge:
+        earlier = json.loads(f.read_text())
+        if earlier["scenario"] != a.scenario:
+            print(f"{f}: scenario {earlier['scenario']!r}, not {a.scenario!r}", file=sys.stderr)
+            return 2
+        points += [{**p, "source": str(f)} for p in earlier["points"]]
+    points.sort(key=lambda p: p["eta_ess_K"])
     ps = [p["p_sys_W"] for p in points]
     span = (max(ps) - min(ps)) / max(ps)
     doc = {"front": str(a.front), "scenario": a.scenario, "untuned": untuned, "points": points,
-           "span": span, "commands": cmds, "wall_s": time.perf_counter() - t0}
+           "span": span, "merged": [str(f) for f in a.merge], "commands": cmds,
+           "wall_s": time.perf_counter() - t0}
     (a.out / "front.json").write_text(json.dumps(doc, indent=2) + "\n")
-    lines = [f"Made by `python experiments/front_check.py {a.front} --out {a.out} --runs {a.runs}` "
-             f"in {doc['wall_s']:.0f} s. Full {a.scenario}, noise on, seed 0.", "",
+    merged = "".join(f" --merge {f}" for f in a.merge)
+    lines = [f"Made by `python experiments/front_check.py {a.front} --out {a.out} --runs {a.runs}"
+             f"{merged}` in {doc['wall_s']:.0f} s. Full {a.scenario}, noise on, seed 0."
+             + (" Points marked * are merged from the earlier check named, as measured there."
+                if a.merge else ""), "",
              "| λ | cut \\|η_ess\\| [K] | cut P_sys [W] | full \\|η_ess\\| [K] | full P_sys [W] "
              "| least power found at that error [W] | above it | at a clip | fan strokes/s |",
              "|---|---|---|---|---|---|---|---|---|"]
     for p in points:
-        lines.append(f"| {p['lambda']:g} | {p['cut_eta_ess_K']:.3f} | {p['cut_p_sys_W']:.1f} | "
+        star = "*" if "source" in p else ""
+        lines.append(f"| {p['lambda']:g}{star} | {p['cut_eta_ess_K']:.3f} | {p['cut_p_sys_W']:.1f} | "
                      f"{p['eta_ess_K']:.3f} | {p['p_sys_W']:.1f} | {p['bound_W']:.1f} | "
                      f"{p['p_sys_W'] - p['bound_W']:+.1f} W | "
                      f"{100 * (p['saturation_fraction'] or 0):.1f} % | "

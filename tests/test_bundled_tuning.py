@@ -212,3 +212,26 @@ def test_front_config_is_the_vehicle_tuning_without_its_robustness_average():
                                learning_rate=base.learning_rate, source=base.source)
     assert same == base
     assert min(spec.lambdas) <= base.cost["power"] and max(spec.lambdas) > 45.0
+
+
+def test_cheap_end_config_is_the_front_config_from_the_continued_point_with_hold_x_only():
+    """tuning/pareto-vehicle-cheap.toml tunes tuning/paper-test2-vehicle-front-cheap.toml: the
+    front config's cut, cost terms, tuned names and bounds, started from the continued
+    lambda = 100 gains with the speed loops holding on the valve clip only (hold_X_only = 1,
+    docs/tuning.md "The vehicle's front"), for lambda = 100 and 300."""
+    import dataclasses
+
+    from jaxcool.tuning._pareto import load_pareto_config
+
+    spec = load_pareto_config(ROOT / "tuning" / "pareto-vehicle-cheap.toml")
+    (cheap,) = spec.configs
+    front = load_config(ROOT / "tuning" / "paper-test2-vehicle-front.toml")
+    continued = json.loads((ROOT / "experiments" / "results" / "front-vehicle"
+                            / "gains-lambda-100-continued.json").read_text())["gains"]  # fmt: skip
+    assert cheap.initial == {"hold_X_only": 1.0, **{k: continued[k] for k in cheap.tune}}
+    assert spec.lambdas == (100.0, 300.0) and (cheap.iterations, cheap.learning_rate) == (15, 0.1)
+    same = dataclasses.replace(cheap, initial=front.initial, iterations=front.iterations,
+                               learning_rate=front.learning_rate, cost=front.cost,
+                               source=front.source)  # fmt: skip
+    assert same == front
+    assert {**cheap.cost, "power": front.cost["power"]} == front.cost
