@@ -70,7 +70,8 @@ def _plot(points: list[dict], untuned: dict, out: Path) -> None:
     ax.plot([p["eta_ess_K"] for p in points], [p["p_sys_W"] for p in points], "o-",
             label="tuned front, full 600 s")
     for i, p in enumerate(points):  # alternate the labels' side: close points overlap
-        ax.annotate(f"λ={p['lambda']:g}", (p["eta_ess_K"], p["p_sys_W"]), fontsize=8,
+        star = "*" if "source" in p else ""  # merged from an earlier check
+        ax.annotate(f"λ={p['lambda']:g}{star}", (p["eta_ess_K"], p["p_sys_W"]), fontsize=8,
                     xytext=(4, 4 if i % 2 else -10), textcoords="offset points")
     ax.plot([untuned["eta_ess_K"]], [untuned["p_sys_W"]], "s", label="untuned default")
     for c, (e, p) in TABLE3.items():
