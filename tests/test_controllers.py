@@ -75,7 +75,12 @@ def test_pid_gradient_is_finite():
     assert np.isfinite(float(g))
 
 
-@pytest.mark.parametrize("plant", ["hydraulic", "hydraulic+valves"])
+@pytest.mark.parametrize("plant", [
+    "hydraulic",
+    # 114 s in a loaded suite run: 150 s of the valves plant at RK4-40; its closed loop stays in
+    # the default run in test_solvers.py and test_simulator.py (short horizons)
+    pytest.param("hydraulic+valves", marks=pytest.mark.slow),
+])  # fmt: skip
 def test_corrected_backstepping_holds_speeds_and_temperature(plant):
     """The default controller on both physical plants (on hydraulic+valves the valve dynamics
     are outside its design model): finite, speeds on their targets, temperature near T_ed."""

@@ -203,24 +203,30 @@ def test_supply_energy_balance_closes_with_valve_and_check_valve_losses():
     assert np.all(err80 / err160 >= 8.0), (err40, err80, err160)  # 4th order: ~16x per halving
 
 def test_power_metrics_bound_each_other_and_are_differentiable():
-    """p_supply >= p_motoring >= p_sys on the bench, and jax.grad of each new metric w.r.t. a
-    valve opening matches central differences."""
+    """p_supply >= p_motoring >= p_sys on the bench, and the reverse-mode derivative of each new
+    metric w.r.t. a valve opening matches central differences (one jacrev for both: one reverse
+    compile instead of one per metric)."""
     sc = jc.shorten(jc.get_scenario("paper-test2"), 2.0)
     plant, ctrl = jc.get_plant("hydraulic"), jc.get_controller("constant")
     cfg = jc.SimConfig(noise=False, save_every=100)
+    names = ("p_sys_W", "p_motoring_W", "p_supply_W")
 
-    def metric(X_f, name):
+    def powers(X_f):
         tr = jc.simulate(plant, ctrl, jc.bench(), ConstantGains(X_p=0.113, X_f=X_f), sc,
                          jax.random.PRNGKey(0), cfg)  # fmt: skip
-        return jc.metrics(tr)[name]
+        m = jc.metrics(tr)
+        return jnp.stack([m[k] for k in names])
 
-    m = {k: float(metric(0.3, k)) for k in ("p_sys_W", "p_motoring_W", "p_supply_W")}
+    f = jax.jit(powers)
+    m = dict(zip(names, np.asarray(f(0.3)).tolist(), strict=True))
     assert m["p_supply_W"] > 5 * m["p_motoring_W"] and m["p_motoring_W"] >= m["p_sys_W"] - 1e-9
-    for name in ("p_motoring_W", "p_supply_W"):
-        g = float(jax.grad(metric)(jnp.asarray(0.3), name))
-        h = 1e-5
-        fd = (float(metric(0.3 + h, name)) - float(metric(0.3 - h, name))) / (2 * h)
-        assert math.isfinite(g) and abs(g - fd) <= 1e-4 * abs(fd) + 1e-6, (name, g, fd)
+    g = np.asarray(jax.jit(jax.jacrev(powers))(jnp.asarray(0.3)))
+    h = 1e-5
+    fd = (np.asarray(f(0.3 + h)) - np.asarray(f(0.3 - h))) / (2 * h)
+    for i, name in enumerate(names):
+        if name == "p_sys_W":
+            continue
+        assert math.isfinite(g[i]) and abs(g[i] - fd[i]) <= 1e-4 * abs(fd[i]) + 1e-6, (name, g, fd)
 
 
 def test_paper_plant_refuses_the_corrected_backstepping_up_front(capsys):
