@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -38,6 +39,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+import optax  # noqa: E402
 
 from jaxcool.io.files import write_json  # noqa: E402
 from jaxcool.tuning import build, evaluate, initial_state, parse_config  # noqa: E402
@@ -118,11 +120,16 @@ def run_tuner(setup, budget: float) -> tuple[Clock, float]:
     while not clock.over():
         st, info = setup.step(st, setup.weights, setup.seed_key, setup.data)
         jax.block_until_ready(st)
-        # J at the point the step started from; its gradient cost ~ (1 + p) forward runs
+        # J at the point the step started from, and the cost and gradient evaluations the step
+        # ran: 1, plus for L-BFGS one per line-search trial (the zoom loop's iteration count)
+        trials = 0
+        if "lr" in info:
+            trials = int(np.asarray(optax.tree.get(st.opt_state, "num_linesearch_steps"))[0])
         clock.add(np.asarray(info["theta"]), np.where(np.asarray(info["ok"]),
-                                                      np.asarray(info["J"]), np.inf), 1.0)
-        if "lr" in info:  # the step length L-BFGS's line search chose
-            clock.trace[-1]["line_search_step"] = float(np.asarray(info["lr"])[0])
+                                                      np.asarray(info["J"]), np.inf), 1.0 + trials)
+        if "lr" in info:  # the step length L-BFGS's line search chose, and its trials
+            clock.trace[-1].update(line_search_step=float(np.asarray(info["lr"])[0]),
+                                   line_search_trials=trials)
     return clock, compile_s
 
 
@@ -252,8 +259,9 @@ def report(res: dict, out: Path, command: str) -> None:
              + "; the same 2 noise realisations for every method during the search "
              "(`noise.resample = false`), then the best point of each on 4 held-out "
              "realisations. `evaluations` counts cost evaluations for the derivative-free "
-             "methods and tuner steps for Adam and L-BFGS (one step = the cost and its "
-             "forward-mode gradient, plus the line search's trials for L-BFGS).", ""]  # fmt: skip
+             "methods and cost-and-gradient evaluations for Adam and L-BFGS (an Adam step is "
+             "one; an L-BFGS step one plus one per line-search trial); `steps` counts tuner "
+             "steps or evaluated batches.", ""]  # fmt: skip
     for p, r in res["problems"].items():
         lines += [f"## {p}: {len(r['parameters'])} parameters, "
                   f"{r.get('budget_s', res['budget_s']):g} s per method", "",
@@ -263,23 +271,32 @@ def report(res: dict, out: Path, command: str) -> None:
                      else "") + f". Initial J {r['J_initial']:.4f} "
                   f"(held out {r['initial']['held_out']['J']:.4f}).", "",
                   "| method | J (search keys) | J (held out) | \\|eta_ess\\| [K] | P_sys [W] | "
-                  "fan valve [strokes/s] | at a clip | evaluations | compile [s] |",
-                  "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+                  "fan valve [strokes/s] | at a clip | evaluations | steps | s per evaluation | "
+                  "compile [s] |", "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
         failed = {m: v for m, v in r["methods"].items() if "error" in v}
         ranked = sorted(((m, v) for m, v in r["methods"].items() if m not in failed),
                         key=lambda kv: kv[1]["held_out"]["J"])  # fmt: skip
         for m, v in failed.items():
-            lines.append(f"| {LABELS[m]} | failed: {v['error']} | | | | | | | |")
+            lines.append(f"| {LABELS[m]} | failed: {v['error']} | | | | | | | | | |")
         for m, v in ranked:
             h = v["held_out"]
             lines.append(f"| {LABELS[m]} | {v['J_search']:.4f} | {h['J']:.4f} | "
                          f"{h['eta_ess_K']:.3f} | {h['p_sys_W']:.1f} | "
                          f"{h['valve_travel_f_per_s']:.2f} | {100 * h['saturation_fraction']:.0f} % | "
-                         f"{v['evaluations']:g} | {v['compile_s']:.0f} |")  # fmt: skip
+                         f"{v['evaluations']:g} | {v['steps_or_batches']} | "
+                         f"{v['wall_s'] / max(v['evaluations'], 1):.2f} | {v['compile_s']:.0f} |")  # fmt: skip
         h = r["initial"]["held_out"]
         lines += [f"| (initial) | {r['J_initial']:.4f} | {h['J']:.4f} | {h['eta_ess_K']:.3f} | "
                   f"{h['p_sys_W']:.1f} | {h['valve_travel_f_per_s']:.2f} | "
-                  f"{100 * h['saturation_fraction']:.0f} % | | |", ""]  # fmt: skip
+                  f"{100 * h['saturation_fraction']:.0f} % | | | | |", ""]  # fmt: skip
+        ls = r["methods"].get("lbfgs", {}).get("trace", [])
+        if ls:
+            lines.append("L-BFGS line-search trials per step: "
+                         + ", ".join(str(x.get("line_search_trials", "?")) for x in ls) + ".")
+        if "load_average_end" in r:
+            lines.append("Load average (1, 5, 15 min) when this problem ended: "
+                         + ", ".join(f"{x:.1f}" for x in r["load_average_end"]) + ".")
+        lines.append("")
     (out / "optimizers.md").write_text("\n".join(lines) + "\n")
 
 
@@ -326,8 +343,9 @@ def main() -> int:
         return 0
     a.out.mkdir(parents=True, exist_ok=True)
     command = "python experiments/optimizer_comparison.py " + " ".join(sys.argv[1:])
-    machine = (f"{platform.machine()}, {jax.devices()[0].platform}, shared 2-core machine "
-               "(other jobs running)")  # fmt: skip
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    machine = (f"{platform.machine()}, {jax.devices()[0].platform}, {os.cpu_count()} cores "
+               f"shared with other jobs (load average {load} at the start)")  # fmt: skip
     res = {"command": command, "budget_s": a.budget, "machine": machine, "problems": {}}
     if a.append:
         res = json.loads((a.out / "optimizers.json").read_text())
@@ -335,7 +353,8 @@ def main() -> int:
     SCENARIO.update(duration=a.duration, settle=a.duration / 4)
     for p in a.problems.split(","):
         res["problems"][p] = compare(p, a.budget, tuple(a.methods.split(",")))
-        res["problems"][p].update(budget_s=a.budget, duration_s=a.duration)
+        res["problems"][p].update(budget_s=a.budget, duration_s=a.duration,
+                                  load_average_end=list(os.getloadavg()))
         write_json(a.out / "optimizers.json", res)
     report(res, a.out, res["command"])
     plot(res, a.out / "optimizers.png")

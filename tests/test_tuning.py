@@ -274,6 +274,25 @@ def test_lbfgs_non_finite_step_is_rejected_and_backtracked():
     np.testing.assert_array_equal(np.asarray(state.scale), 0.5)
 
 
+def test_lbfgs_steps_do_not_recompile_and_keep_to_their_trials():
+    """Two accepted L-BFGS steps (the guard test's compiled step): the second adds nothing to
+    the step's jit cache (a static argument or closure that changed per step would add an
+    entry), and each line search ran between 1 and ``max_linesearch_steps`` trials: a step
+    costs its trials plus one cost and gradient, and no more compiles."""
+    import optax
+
+    setup = build(_lbfgs_cfg(max_linesearch_steps=4))
+    state, sizes = initial_state(setup), []
+    for _ in range(2):
+        state, info = setup.step(state, setup.weights, setup.seed_key, setup.data)
+        jax.block_until_ready(state)
+        sizes.append(setup.step.func._cache_size())
+        assert np.all(np.asarray(info["ok"]))
+        trials = np.asarray(optax.tree.get(state.opt_state, "num_linesearch_steps"))
+        assert np.all((trials >= 1) & (trials <= 4)), trials
+    assert sizes[1] == sizes[0]
+
+
 @pytest.mark.parametrize("optimizer,match", [
     ({"clip_norm": 1.0}, "optimizer.clip_norm"),
     ({"options": {"memory_sise": 5}}, "optimizer.options: unknown field"),
