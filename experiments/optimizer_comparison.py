@@ -261,7 +261,8 @@ def report(res: dict, out: Path, command: str) -> None:
              "realisations. `evaluations` counts cost evaluations for the derivative-free "
              "methods and cost-and-gradient evaluations for Adam and L-BFGS (an Adam step is "
              "one; an L-BFGS step one plus one per line-search trial); `steps` counts tuner "
-             "steps or evaluated batches.", ""]  # fmt: skip
+             "steps or evaluated batches; `wall` is the time a method used (a step or batch "
+             "that starts inside the budget finishes, so a slow step overruns it).", ""]  # fmt: skip
     for p, r in res["problems"].items():
         lines += [f"## {p}: {len(r['parameters'])} parameters, "
                   f"{r.get('budget_s', res['budget_s']):g} s per method", "",
@@ -271,24 +272,25 @@ def report(res: dict, out: Path, command: str) -> None:
                      else "") + f". Initial J {r['J_initial']:.4f} "
                   f"(held out {r['initial']['held_out']['J']:.4f}).", "",
                   "| method | J (search keys) | J (held out) | \\|eta_ess\\| [K] | P_sys [W] | "
-                  "fan valve [strokes/s] | at a clip | evaluations | steps | s per evaluation | "
-                  "compile [s] |", "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+                  "fan valve [strokes/s] | at a clip | evaluations | steps | wall [s] | "
+                  "s per evaluation | compile [s] |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
         failed = {m: v for m, v in r["methods"].items() if "error" in v}
         ranked = sorted(((m, v) for m, v in r["methods"].items() if m not in failed),
                         key=lambda kv: kv[1]["held_out"]["J"])  # fmt: skip
         for m, v in failed.items():
-            lines.append(f"| {LABELS[m]} | failed: {v['error']} | | | | | | | | | |")
+            lines.append(f"| {LABELS[m]} | failed: {v['error']} | | | | | | | | | | |")
         for m, v in ranked:
             h = v["held_out"]
             lines.append(f"| {LABELS[m]} | {v['J_search']:.4f} | {h['J']:.4f} | "
                          f"{h['eta_ess_K']:.3f} | {h['p_sys_W']:.1f} | "
                          f"{h['valve_travel_f_per_s']:.2f} | {100 * h['saturation_fraction']:.0f} % | "
-                         f"{v['evaluations']:g} | {v['steps_or_batches']} | "
+                         f"{v['evaluations']:g} | {v['steps_or_batches']} | {v['wall_s']:.0f} | "
                          f"{v['wall_s'] / max(v['evaluations'], 1):.2f} | {v['compile_s']:.0f} |")  # fmt: skip
         h = r["initial"]["held_out"]
         lines += [f"| (initial) | {r['J_initial']:.4f} | {h['J']:.4f} | {h['eta_ess_K']:.3f} | "
                   f"{h['p_sys_W']:.1f} | {h['valve_travel_f_per_s']:.2f} | "
-                  f"{100 * h['saturation_fraction']:.0f} % | | | | |", ""]  # fmt: skip
+                  f"{100 * h['saturation_fraction']:.0f} % | | | | | |", ""]  # fmt: skip
         ls = r["methods"].get("lbfgs", {}).get("trace", [])
         if ls:
             lines.append("L-BFGS line-search trials per step: "
