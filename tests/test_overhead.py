@@ -29,6 +29,8 @@ from jaxcool.setup import resolve
 #: revision whose results it is meant to keep.
 BEFORE = "10cf3e1"
 ROOT = Path(__file__).resolve().parents[1]
+#: Controller signals added after ``BEFORE`` that report, and change nothing the law computes.
+NEW_SIGNALS = {"held_e", "held_p", "held_f"}
 
 
 def test_rk4_inputs_equal_per_stage_evaluation():
@@ -118,6 +120,12 @@ def test_simulate_equals_the_revision_before(plant, controller):
     new, tr_n, met_n = _run(jc, plant, controller, "paper-test2", 2.05)
     ref, tr_r, met_r = _run(before, plant, controller, "paper-test2", 2.05)
     assert tr_n.t.shape == (20,)
+    # Signals added to the law's report since (the anti-windup's per-sample holds, 0ff595d) are
+    # new channels, not changed results: compared on the reference's channels, the additions named.
+    added = set(new["info"].signals) - set(ref["info"].signals)
+    assert added <= NEW_SIGNALS, added
+    new["info"] = replace(new["info"], signals={k: new["info"].signals[k]
+                                                for k in ref["info"].signals})  # fmt: skip
     _assert_same(new, ref, plant)
     assert int(tr_n.outcome) == int(tr_r.outcome) and int(tr_n.first_bad) == int(tr_r.first_bad)
     for name in ("trust", "trust_motoring"):
