@@ -196,7 +196,7 @@ def check_gain_sign(controller: Controller, key: str, value: float, name: str) -
     if key in controller.nonnegative_gains and not value >= 0:
         raise ValueError(f"{name} = {value!r}: must be >= 0 for controller '{controller.name}' "
                          "(a negative value is positive feedback: docs/controllers.md)")  # fmt: skip
-    if key in controller.switches and value not in (0, 1):
+    if key in controller.switches and not controller.is_switch_value(value):
         raise ValueError(f"{name} = {value!r}: is a switch of controller '{controller.name}'; "
                          "valid: 0 or 1 (docs/controllers.md)")  # fmt: skip
 

@@ -42,6 +42,11 @@ class Controller(abc.ABC):
     #: (no gradient flows through a switch).
     switches: ClassVar[tuple[str, ...]] = ()
 
+    @staticmethod
+    def is_switch_value(value: Any) -> bool:
+        """Whether ``value`` is one a switch gain may take: 0 or 1."""
+        return value in (0, 1)
+
     @abc.abstractmethod
     def default_gains(self) -> Any:
         """The gain pytree used when the user gives none (documented per controller)."""

@@ -161,9 +161,13 @@ class SpeedLawOutput:
     eta_P: Any  # pressure error P_Ld - P_L [Pa]
     omega_dot: Any  # model acceleration from the measured P_L and omega [rad/s^2]
     guard: Any  # 1.0 when the dP_min guard acted
-    limit: Any  # number of limits that acted: ``clipped + unreachable``
     clipped: Any  # 1.0 when X was clipped to [0, 1]
     unreachable: Any  # 1.0 when P_Ld was above P_S - dP_min
+
+    @property
+    def limit(self) -> Any:
+        """Number of limits that acted (X clipped; P_Ld above P_S - dP_min)."""
+        return self.clipped + self.unreachable
 
 
 @pytree_dataclass
@@ -261,7 +265,6 @@ def motor_speed_law(
         eta_P=eta_P,
         omega_dot=omega_dot,
         guard=guarded.astype(dtype),
-        limit=clipped.astype(dtype) + unreachable.astype(dtype),
         clipped=clipped.astype(dtype),
         unreachable=unreachable.astype(dtype),
     )

@@ -330,7 +330,7 @@ def parse_config(data: dict[str, Any], source: str = "") -> TuneConfig:
                                  f"'{kw['controller']}'; valid: {', '.join(names)}")  # fmt: skip
     if len(set(tune)) != len(tune):
         raise gains.fail("tune", f" = {tune!r}: repeats a gain")
-    switches = getattr(ctrl_cls, "switches", ())
+    switches = ctrl_cls.switches
     if any(t in switches for t in tune):
         raise gains.fail("tune", f" = {tune!r}: {', '.join(t for t in tune if t in switches)} "
                                  "is a switch (0 or 1), not tunable; set it in gains.initial")  # fmt: skip
@@ -362,7 +362,7 @@ def parse_config(data: dict[str, Any], source: str = "") -> TuneConfig:
         # a gain tuned in log space must be > 0, and the law needs some positive (Controller)
         out = {k: tab.number(k, lo=0.0, lo_open=(k in tune and k not in bounded) or k in pos)
                for k in tab.data}  # fmt: skip
-        bad = [k for k in out if k in switches and out[k] not in (0, 1)]
+        bad = [k for k in out if k in switches and not ctrl_cls.is_switch_value(out[k])]
         if bad:
             raise tab.fail(bad[0], f" = {out[bad[0]]!r}: is a switch; valid: 0 or 1")
         return out
