@@ -235,3 +235,26 @@ def test_cheap_end_config_is_the_front_config_from_the_continued_point_with_hold
                                source=front.source)  # fmt: skip
     assert same == front
     assert {**cheap.cost, "power": front.cost["power"]} == front.cost
+
+
+def test_low_pump_floor_config_is_the_cheap_config_from_its_lambda_100_point_at_omega_po_20():
+    """tuning/pareto-vehicle-lowpo.toml tunes tuning/paper-test2-vehicle-front-lowpo.toml: the
+    cheap-end config (cut, cost terms, tuned names, bounds, hold_X_only = 1) started from its
+    own tuned lambda = 100 gains with only omega_po lowered, to 20 rad/s (above the 14.7 rad/s
+    that engine_dT_max_K = 8 allows; docs/tuning.md "The vehicle's front"), for 20 steps."""
+    import dataclasses
+
+    from jaxcool.tuning._pareto import load_pareto_config
+
+    spec = load_pareto_config(ROOT / "tuning" / "pareto-vehicle-lowpo.toml")
+    (low,) = spec.configs
+    cheap = load_config(ROOT / "tuning" / "paper-test2-vehicle-front-cheap.toml")
+    tuned = json.loads((ROOT / "experiments" / "results" / "front-vehicle" / "cheap"
+                        / "gains-lambda-100.json").read_text())["gains"]  # fmt: skip
+    assert low.initial == {"hold_X_only": 1.0, **{k: tuned[k] for k in low.tune},
+                           "omega_po": 20.0}  # fmt: skip
+    assert tuned["omega_po"] > 30.0  # the cheap run kept it near 32
+    assert spec.lambdas == (100.0, 300.0) and low.iterations == 20
+    same = dataclasses.replace(low, initial=cheap.initial, iterations=cheap.iterations,
+                               source=cheap.source)
+    assert same == cheap
