@@ -102,7 +102,7 @@ def make_run(loop: Loop, solver: Any) -> Any:
 
         z0 = jnp.zeros((), dtype)
         state0 = loop.plant.init_state(params, scen.init, dtype)
-        carry0 = (state0, Flows(z0, z0, z0, z0), loop.ctrl.init_state(params, gains, dtype),
+        carry0 = (state0, Flows.zeros(z0), loop.ctrl.init_state(params, gains, dtype),
                   z0, z0)  # fmt: skip
         carry, T_e = jax.lax.scan(jax.checkpoint(block), carry0, jnp.arange(n_blocks))
         carry, _ = jax.lax.scan(lambda c, k: (period(c, k), None), carry,

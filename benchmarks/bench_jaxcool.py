@@ -197,7 +197,7 @@ def reverse_memory_estimate_MB(loop: Loop, batch: int) -> float:
     dt = jnp.float64
     z = jnp.zeros((), dt)
     carry = (loop.plant.init_state(cast(loop.params, dt), loop.scenario.init, dt),
-             Flows(z, z, z, z), loop.ctrl.init_state(loop.params, loop.gains, dt),
+             Flows.zeros(z), loop.ctrl.init_state(loop.params, loop.gains, dt),
              jc.init_accumulator(dt), jnp.zeros((), jnp.int32))  # fmt: skip
     nbytes = sum(x.nbytes for x in jax.tree_util.tree_leaves(carry))
     n_blocks = loop.n_samples // loop.config.save_every
@@ -290,7 +290,7 @@ def roofline(case: dict) -> dict:
     s = cast(loop.scenario, dt)
     state = jax.vmap(lambda pp: loop.plant.init_state(pp, s.init, dt))(p)
     z = jnp.zeros((B,), dt)
-    y = (state, Flows(z, z, z, z))
+    y = (state, Flows.zeros(z))
     u = jc.Command(X_p=z + 0.5, X_f=z + 0.5)
     h = jnp.asarray(loop.config.control_dt / loop.substeps, dt)
 
