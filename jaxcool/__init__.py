@@ -15,6 +15,7 @@ from ._motor import flow_cap as flow_cap
 from ._motor import regulator_flow as regulator_flow
 from ._motor import steady_pressure as steady_pressure
 from ._motor import valve_flow as valve_flow
+from ._noise import add_noise as add_noise
 from ._params import MotorParams as MotorParams
 from ._params import PlantParams as PlantParams
 from ._params import RadiatorParams as RadiatorParams
@@ -27,6 +28,9 @@ from ._params import paper_printed as paper_printed
 from ._params import validate_params as validate_params
 from ._params import with_overrides as with_overrides
 from ._pytree import stack as stack
+from ._sample import ControlSample as ControlSample
+from ._sample import control_step as control_step
+from ._sample import disturbance_at as disturbance_at
 from ._scenario import InitialState as InitialState
 from ._scenario import Profile as Profile
 from ._scenario import Scenario as Scenario
@@ -38,12 +42,8 @@ from ._signals import Disturbance as Disturbance
 from ._signals import Measurement as Measurement
 from ._signals import Reference as Reference
 from ._simulate import PAPER_NOISE_SIGMA as PAPER_NOISE_SIGMA
-from ._simulate import ControlSample as ControlSample
 from ._simulate import SimConfig as SimConfig
 from ._simulate import Trajectory as Trajectory
-from ._simulate import add_noise as add_noise
-from ._simulate import control_step as control_step
-from ._simulate import disturbance_at as disturbance_at
 from ._simulate import hydraulic_power as hydraulic_power
 from ._simulate import n_samples as n_samples
 from ._simulate import simulate as simulate

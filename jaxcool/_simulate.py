@@ -2,7 +2,10 @@
 
 A scan of scans: the outer ``lax.scan`` runs over saved points (every ``save_every`` control
 samples), the middle over control samples (zero-order hold of the command), the inner over RK4
-sub-steps. Everything is jitted once per (plant, controller, config, scenario shape); parameters,
+sub-steps. The middle loop holds every sample of a block, the first included: its record and
+what the trust check needs of it leave the loop as outputs, and the check runs after the loop
+(``check``), so the sample's code (controller, plant, integrator) is in the program once, not
+twice (docs/solvers.md §6.5). Everything is jitted once per (plant, controller, config, scenario shape); parameters,
 gains, scenario values and keys are dynamic, so new values never recompile, and any of them can
 be vmapped (Monte Carlo) or differentiated. Each saved block is a ``jax.checkpoint`` boundary, so
 reverse mode stores one carry per saved point and recomputes inside a block: memory grows with
@@ -19,15 +22,15 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from ._actuator import clip_opening
 from ._continuous import CONTINUOUS_SOLVER, CONTROL_MODES, closed_loop_field, trusted_from_start
 from ._integrate import PLANT_AWARE, SOLVERS, STABILITY_LIMIT, TIME_INPUTS
 from ._metrics import TARGET_EXCESS, Accumulator, Outcome, accumulate, init_accumulator
-from ._noise import PAPER_NOISE_SIGMA, add_noise
+from ._noise import PAPER_NOISE_SIGMA
 from ._params import PlantParams, cast
 from ._pytree import pytree_dataclass, static_field
+from ._sample import ControlSample, control_step, disturbance_at, dtype_of  # noqa: F401
 from ._scenario import Scenario
-from ._signals import Command, ControllerInfo, Disturbance, Measurement, Reference
+from ._signals import Command, ControllerInfo, Disturbance, Measurement
 from ._stiff import disagreement
 from .controllers._base import Controller
 from .plants._base import AIR_SIDE_MODES, MOTORING_FLOWS, Flows, Plant, PlantState
@@ -176,10 +179,6 @@ class Trajectory:
         return self.outcome == Outcome.SOUND
 
 
-def _dtype_of(params: PlantParams) -> Any:
-    return jnp.asarray(params.C_e).dtype
-
-
 def _all_finite(tree: Any) -> Any:
     leaves = jax.tree_util.tree_leaves(tree)
     return functools.reduce(jnp.logical_and, [jnp.all(jnp.isfinite(x)) for x in leaves])
@@ -199,56 +198,9 @@ def _clamped(tree: Any) -> Any:
     return jax.tree_util.tree_map(lambda x: jnp.clip(x, -STATE_CLAMP, STATE_CLAMP), tree)
 
 
-def disturbance_at(scenario: Scenario, t: Any) -> Disturbance:
-    """The scenario's exogenous inputs at time ``t`` [s]."""
-    Q_in, Q_o, T_inf = scenario.disturbances(t)
-    return Disturbance(Q_in=Q_in, Q_o=Q_o, T_inf=T_inf)
-
-
 def n_samples(scenario: Scenario, config: SimConfig) -> int:
     """Number of control samples of a run (time is an integer sample count)."""
     return int(round(scenario.duration / config.control_dt))
-
-
-@pytree_dataclass
-class ControlSample:
-    """What happens at a control sample before the plant is integrated over it."""
-
-    t: Any  # sample time [s]
-    meas: Measurement  # what the controller saw
-    applied: Command  # the clipped openings
-    u: Any  # the plant input held over the sample (``Plant.hold``)
-    cstate: Any  # the controller's new state
-    info: ControllerInfo
-    n_clipped: Any  # how many openings the actuator clipped (0, 1 or 2)
-    T_ed: Any  # reference [K]
-    dist: Disturbance  # disturbances at t
-
-
-def control_step(plant: Plant, controller: Controller, k: Any, state: PlantState, cstate: Any,
-                 params: PlantParams, model: PlantParams, gains: Any, scenario: Scenario,
-                 key: Any, sigma: Any, control_dt: float) -> ControlSample:  # fmt: skip
-    """One control sample k: measure (+ noise of standard deviation ``sigma`` from ``key``,
-    and ``params.sensor.sigma_P`` times ``sigma / PAPER_NOISE_SIGMA`` on the pressures;
-    ``sigma=None``: no noise), control (the law sees ``model``, the plant runs on ``params``),
-    clip, hold. ``simulate`` runs this, then integrates the plant over the sample with the
-    input held."""
-    dtype = _dtype_of(params)
-    t_k = k.astype(dtype) * jnp.asarray(control_dt, dtype)
-    dist = disturbance_at(scenario, t_k)
-    T_ed = scenario.T_ed(t_k)
-    meas = plant.measure(state, params, dist)
-    if sigma is not None:
-        meas = add_noise(meas, key, k, sigma, params.sensor.sigma_P * (sigma / PAPER_NOISE_SIGMA))
-    cmd, cstate_new, info = controller(t_k, meas, Reference(T_ed=T_ed), cstate, model, gains,
-                                       control_dt)  # fmt: skip
-    X_p, sat_p = clip_opening(cmd.X_p)
-    X_f, sat_f = clip_opening(cmd.X_f)
-    applied = Command(X_p=X_p, X_f=X_f)
-    return ControlSample(t=t_k, meas=meas, applied=applied, u=plant.hold(applied, state, params),
-                         cstate=cstate_new, info=info,
-                         n_clipped=sat_p.astype(dtype) + sat_f.astype(dtype), T_ed=T_ed,
-                         dist=dist)  # fmt: skip
 
 
 @pytree_dataclass
@@ -276,6 +228,18 @@ class _Record:
     T_ed: Any
     dist: Disturbance
     info: ControllerInfo
+
+
+@pytree_dataclass
+class _Probe:
+    """What the trust check needs of a sample (``simulate``'s ``check``): the run's step
+    before the freeze, whether it was sound, and the inputs that fix its vector field."""
+
+    run: tuple  # (state, quad) at the sample's end, as the run's solver gave them
+    ok: Any
+    u: Any
+    aux: Any
+    meas: Any
 
 
 @functools.partial(jax.jit, static_argnames=("plant", "controller", "config"))
@@ -314,7 +278,7 @@ def simulate(
         ...                 get_controller("constant").default_gains(), paper_test2(),
         ...                 jax.random.PRNGKey(0))
     """
-    dtype = _dtype_of(params)
+    dtype = dtype_of(params)
     params = cast(params, dtype)
     model = params if controller_params is None else cast(controller_params, dtype)
     gains = cast(gains, dtype)
@@ -362,42 +326,41 @@ def simulate(
         def fine_solve(f: Any, held: Any, t: Any, y: Any) -> Any:
             return solve_sample(f, held, t, y, dt / 2, 2 * m)
 
-    def sample(c: _Carry, k: Any, check: bool = False) -> tuple[_Carry, _Record]:
-        """One control sample k: measure, control, hold, integrate, account; ``check``: also
-        run the trust check on this sample."""
+    def fields(cstate: Any, u: Any, meas: Measurement, aux: Any) -> tuple[Any, Any]:
+        """A sample's vector field ``f(t, y)`` and, under sampled control, ``held(t, y,
+        dist)`` (None under continuous control), from what the sample fixed: the controller's
+        state at its start, the held input ``u``, the measurement and ``aux`` (continuous
+        control: the noise-free measurement; sampled: the slow context, or None)."""
+        if config.continuous:  # the law inside the vector field, the noise held
+            return closed_loop_field(plant, controller, cstate, (aux, meas), params, model,
+                                     gains, scenario, config.control_dt, disturbance_at,
+                                     _clamped), None  # fmt: skip
+
+        def held(t: Any, y: tuple, dist: Disturbance) -> tuple:
+            return plant.vector_field(t, _clamped(y[0]), u, params, dist, aux)
+
+        def f(t: Any, y: tuple) -> tuple:
+            return held(t, y, disturbance_at(scenario, t))
+
+        return f, held
+
+    def sample(c: _Carry, k: Any) -> tuple[_Carry, tuple[_Record, _Probe]]:
+        """One control sample k: measure, control, hold, integrate, account. Returns the next
+        carry, the sample's record and what the trust check needs of it (``block``)."""
         cs = control_step(plant, controller, k, c.state, c.cstate, params, model, gains,
                           scenario, key, sigma, config.control_dt)  # fmt: skip
-
-        held = None
-        if config.continuous:  # the law inside the vector field, the noise held
-            clean = None if sigma is None else plant.measure(c.state, params, cs.dist)
-            f = closed_loop_field(plant, controller, c.cstate, (clean, cs.meas), params, model,
-                                  gains, scenario, config.control_dt, disturbance_at,
-                                  _clamped)  # fmt: skip
+        if config.continuous:
+            aux = None if sigma is None else plant.measure(c.state, params, cs.dist)
         else:
             # the slow terms once, at the sample's start (the state's and disturbances' of
             # its first stage), for every stage of the run's and the trust check's steps
-            ctx = plant.slow_context(c.state, params, cs.dist) if per_sample else None
-
-            def held(t: Any, y: tuple, dist: Disturbance) -> tuple:
-                return plant.vector_field(t, _clamped(y[0]), cs.u, params, dist, ctx)
-
-            def f(t: Any, y: tuple) -> tuple:
-                return held(t, y, disturbance_at(scenario, t))
-
+            aux = plant.slow_context(c.state, params, cs.dist) if per_sample else None
+        f, held = fields(c.cstate, cs.u, cs.meas, aux)
         new_state, new_quad = solve_sample(f, held, cs.t, (c.state, c.quad), dt, m)
         finite = _all_finite((new_state, new_quad))
         ok = finite & plant.within_bounds(new_state, params)
-        if check:
-            fine = fine_solve(f, held, cs.t, (c.state, c.quad))
-            ratio, ratio_mot = disagreement((c.state, c.quad), (new_state, new_quad), fine,
-                                            trust_tol, lambda s: plant.stored_energy(s, params),
-                                            Ts, MOTORING_FLOWS)  # fmt: skip
-            untrusted = ok & (c.first_bad < 0) & ~(ratio <= 1.0)  # NaN reads as untrusted
-            trust = jnp.where(ok, jnp.maximum(c.trust, ratio), c.trust)
-            trust_mot = jnp.where(ok, jnp.maximum(c.trust_motoring, ratio_mot), c.trust_motoring)
-        else:
-            untrusted, trust, trust_mot = False, c.trust, c.trust_motoring
+        probe = _Probe(run=(new_state, new_quad), ok=ok, u=cs.u, aux=aux,
+                       meas=cs.meas if config.continuous else None)  # fmt: skip
         # An unsound step freezes the run at its last sound state and is reported.
         new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_state, c.state)
         new_quad = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_quad, c.quad)
@@ -406,8 +369,6 @@ def simulate(
         outcome = jnp.where(first, jnp.where(finite, Outcome.OUT_OF_BOUNDS, Outcome.NONFINITE),
                             c.outcome).astype(c.outcome.dtype)  # fmt: skip
         first_bad = jnp.where(first, k.astype(c.first_bad.dtype), c.first_bad)
-        outcome = jnp.where(untrusted, Outcome.UNTRUSTED_STEP, outcome).astype(outcome.dtype)
-        first_bad = jnp.where(untrusted, k.astype(first_bad.dtype), first_bad)
         limit, guard = cs.info.limit, cs.info.guard
         d_energy = (new_quad.hyd_p + new_quad.hyd_f) - (c.quad.hyd_p + c.quad.hyd_f)
         T_e = params.T_ref + c.state.dT_e
@@ -417,18 +378,45 @@ def simulate(
                          cs.info.signals.get(TARGET_EXCESS, 0.0))  # fmt: skip
         record = _Record(t=cs.t, state=c.state, meas=cs.meas, command=cs.applied, T_ed=cs.T_ed,
                          dist=cs.dist, info=cs.info)  # fmt: skip
-        return (_Carry(new_state, new_quad, cs.cstate, acc, outcome, first_bad, trust, trust_mot),
-                record)
+        return (_Carry(new_state, new_quad, cs.cstate, acc, outcome, first_bad, c.trust,
+                       c.trust_motoring), (record, probe))  # fmt: skip
 
     def rest(c: _Carry, k: Any) -> tuple[_Carry, None]:
         return sample(c, k)[0], None
 
+    def check(c0: _Carry, k0: Any, probe: _Probe, carry: _Carry) -> _Carry:
+        """The trust check of a block's first sample k0 (from the block's start ``c0``), run
+        after the block: the sample is integrated again (``fine_solve``) and ``carry``, the
+        block's end, is flagged untrusted at k0 where the two disagree, unless a step of the
+        block was unsound (an unsound step supersedes an untrusted one). The same verdict as
+        checking at k0 itself, with the sample's code traced once per block, not twice."""
+        t = k0.astype(dtype) * Ts
+        f, held = fields(c0.cstate, probe.u, probe.meas, probe.aux)
+        fine = fine_solve(f, held, t, (c0.state, c0.quad))
+        ratio, ratio_mot = disagreement((c0.state, c0.quad), probe.run, fine, trust_tol,
+                                        lambda s: plant.stored_energy(s, params), Ts,
+                                        MOTORING_FLOWS)  # fmt: skip
+        # carry.first_bad < 0: nothing flagged before k0 nor unsound in the block
+        untrusted = probe.ok & (carry.first_bad < 0) & ~(ratio <= 1.0)  # NaN: untrusted
+        return dataclasses.replace(
+            carry,
+            outcome=jnp.where(untrusted, Outcome.UNTRUSTED_STEP,
+                              carry.outcome).astype(carry.outcome.dtype),
+            first_bad=jnp.where(untrusted, k0.astype(carry.first_bad.dtype), carry.first_bad),
+            trust=jnp.where(probe.ok, jnp.maximum(c0.trust, ratio), c0.trust),
+            trust_motoring=jnp.where(probe.ok, jnp.maximum(c0.trust_motoring, ratio_mot),
+                                     c0.trust_motoring))  # fmt: skip
+
     def block(carry: _Carry, b: Any) -> tuple[_Carry, _Record]:
-        """``save_every`` samples; records the first of them."""
+        """``save_every`` samples in one loop; records the first of them and checks it."""
         k0 = b * config.save_every
-        carry, record = sample(carry, k0, check=config.trust_check)
-        carry, _ = jax.lax.scan(rest, carry, k0 + jnp.arange(1, config.save_every))
-        return carry, record
+        c0 = carry
+        carry, (records, probes) = jax.lax.scan(sample, carry,
+                                                k0 + jnp.arange(config.save_every))
+        first = jax.tree_util.tree_map(lambda x: x[0], (records, probes))
+        if config.trust_check:
+            carry = check(c0, k0, first[1], carry)
+        return carry, first[0]
 
     if config.checkpoint:
         block = jax.checkpoint(block)
@@ -462,7 +450,7 @@ def simulate(
 
 def hydraulic_power(plant: Plant, traj: Trajectory, params: PlantParams) -> Any:
     """Instantaneous P_Lp Q_Lp + P_Lf Q_Lf [W] at the saved samples of ``traj``."""
-    params = cast(params, _dtype_of(params))
+    params = cast(params, dtype_of(params))
 
     def one(state: PlantState, cmd: Command, dist: Disturbance) -> Any:
         _, flows = plant.vector_field(0.0, state, plant.hold(cmd, state, params), params, dist)
