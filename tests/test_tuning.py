@@ -577,10 +577,12 @@ def test_noise_resample_false_holds_the_seed_keys_at_every_step():
 def test_line_search_cost_is_infinite_where_the_run_is_not_sound():
     """The cost the L-BFGS line search sees is +inf (gradient 0) at gains whose run is not
     sound, in both modes, so the zoom search shortens the step instead of comparing a frozen
-    run's cost. Here RK4 at one 5 ms step per sample on the hydraulic plant, far past its
-    stability limit: the run is unsound, while the objective's own J stays finite."""
+    run's cost. Here RK4 at two 2.5 ms steps per sample on the hydraulic plant, far past its
+    stability limit (|lambda h| ~ 30 against 2.79): the run is unsound, while the objective's
+    own J stays finite. (Two steps, not one: a one-step loop is inlined by XLA and the
+    gradients' compile took 1.8x as long.)"""
     prob, data, w = _problem("pid", "hydraulic", ("K_P",), duration=0.2)
-    prob = dataclasses.replace(prob, sim=jc.SimConfig(save_every=10, solver="rk4", substeps=1))
+    prob = dataclasses.replace(prob, sim=jc.SimConfig(save_every=10, solver="rk4", substeps=2))
     th, key = prob.theta(data.base_gains), jax.random.PRNGKey(1)
     # unjitted, so that the primal calls share one compiled simulate
     J, aux = objective(prob, th, w, key, data)
