@@ -28,7 +28,7 @@ from ._metrics import TARGET_EXCESS, Accumulator, Outcome, accumulate, init_accu
 from ._noise import PAPER_NOISE_SIGMA
 from ._params import PlantParams, cast
 from ._pytree import pytree_dataclass, static_field
-from ._sample import ControlSample, control_step, disturbance_at, dtype_of  # noqa: F401
+from ._sample import control_step, disturbance_at, dtype_of
 from ._scenario import Scenario
 from ._signals import Command, ControllerInfo, Disturbance, Measurement
 from ._stiff import disagreement
@@ -344,9 +344,10 @@ def simulate(
 
         return f, held
 
-    def sample(c: _Carry, k: Any) -> tuple[_Carry, tuple[_Record, _Probe]]:
+    def sample(c: _Carry, k: Any) -> tuple[_Carry, tuple[_Record, _Probe | None]]:
         """One control sample k: measure, control, hold, integrate, account. Returns the next
-        carry, the sample's record and what the trust check needs of it (``block``)."""
+        carry, the sample's record and what the trust check needs of it (``block``; None
+        without the check)."""
         cs = control_step(plant, controller, k, c.state, c.cstate, params, model, gains,
                           scenario, key, sigma, config.control_dt)  # fmt: skip
         if config.continuous:
@@ -359,8 +360,10 @@ def simulate(
         new_state, new_quad = solve_sample(f, held, cs.t, (c.state, c.quad), dt, m)
         finite = _all_finite((new_state, new_quad))
         ok = finite & plant.within_bounds(new_state, params)
+        # only a checked run's loop stacks them (``block`` reads the first)
         probe = _Probe(run=(new_state, new_quad), ok=ok, u=cs.u, aux=aux,
-                       meas=cs.meas if config.continuous else None)  # fmt: skip
+                       meas=cs.meas if config.continuous else None) \
+            if config.trust_check else None  # fmt: skip
         # An unsound step freezes the run at its last sound state and is reported.
         new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_state, c.state)
         new_quad = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_quad, c.quad)

@@ -18,8 +18,8 @@ import jaxcool as jc
 from jaxcool._integrate import rk4_steps
 from jaxcool._params import cast
 from jaxcool._pytree import replace
+from jaxcool._sample import disturbance_at
 from jaxcool._scenario import Profile, steps
-from jaxcool._simulate import disturbance_at
 from jaxcool.plants._base import Flows
 from jaxcool.setup import resolve
 
