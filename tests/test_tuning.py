@@ -278,7 +278,8 @@ def test_lbfgs_steps_do_not_recompile_and_keep_to_their_trials():
     """Two accepted L-BFGS steps (the guard test's compiled step): the second adds nothing to
     the step's jit cache (a static argument or closure that changed per step would add an
     entry), and each line search ran between 1 and ``max_linesearch_steps`` trials: a step
-    costs its trials plus one cost and gradient, and no more compiles."""
+    costs its trials plus one cost and gradient, and no more compiles. A search that found no
+    lower cost (``uphill``) left its run where it was, with a fresh optimiser state."""
     import optax
 
     setup = build(_lbfgs_cfg(max_linesearch_steps=4))
@@ -289,8 +290,53 @@ def test_lbfgs_steps_do_not_recompile_and_keep_to_their_trials():
         sizes.append(setup.step.func._cache_size())
         assert np.all(np.asarray(info["ok"]))
         trials = np.asarray(optax.tree.get(state.opt_state, "num_linesearch_steps"))
-        assert np.all((trials >= 1) & (trials <= 4)), trials
+        uphill = np.asarray(info["uphill"])
+        # a run whose search went uphill restarts from a fresh state (no trials counted yet)
+        assert np.all(np.where(uphill, trials == 0, (trials >= 1) & (trials <= 4))), (trials,
+                                                                                    uphill)
+        # ... and stays where it was (here run 0's second search: 4 trials, none lower)
+        np.testing.assert_array_equal(np.asarray(state.theta)[uphill],
+                                      np.asarray(info["theta"])[uphill])  # fmt: skip
     assert sizes[1] == sizes[0]
+
+
+def _toy_lbfgs_step(sign):
+    """One guarded L-BFGS step on f(x) = |x|^2 from (1, -2), given the gradient times ``sign``
+    (-1: a wrong gradient, so the search direction climbs and no trial lowers f)."""
+    from jaxcool.tuning._optimize import OptimizerSpec, guarded_line_search, make_optimizer
+
+    opt = make_optimizer(OptimizerSpec("lbfgs", None, "constant", 0, None,
+                                       (("max_linesearch_steps", 4),)))  # fmt: skip
+    f = lambda x: jnp.sum(x**2)  # noqa: E731
+    x = jnp.array([1.0, -2.0])
+    state = opt.init(x)
+    u, new_state, uphill = jax.jit(lambda s: guarded_line_search(
+        opt, sign * jax.grad(f)(x), s, x, f(x), f))(state)  # fmt: skip
+    plain_u, plain_state = opt.update(sign * jax.grad(f)(x), state, x, value=f(x),
+                                      grad=sign * jax.grad(f)(x), value_fn=f)  # fmt: skip
+    return f, x, state, u, new_state, bool(uphill), plain_u, plain_state
+
+
+def test_guarded_line_search_takes_a_descent_step_unchanged():
+    """Where the zoom search finds a lower cost, the guard passes optax's update and state on."""
+    f, x, _, u, new_state, uphill, plain_u, plain_state = _toy_lbfgs_step(1.0)
+    assert not uphill and float(f(x + u)) < float(f(x))
+    np.testing.assert_allclose(np.asarray(u), np.asarray(plain_u), rtol=1e-12)
+    for a, b in zip(jax.tree_util.tree_leaves(new_state), jax.tree_util.tree_leaves(plain_state),
+                    strict=True):  # fmt: skip
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12)
+
+
+def test_guarded_line_search_refuses_an_uphill_step():
+    """With a gradient of the wrong sign every trial climbs: optax alone would take its last
+    trial (above the start's cost); the guard takes no step and restarts the optimiser state."""
+    f, x, state, u, new_state, uphill, plain_u, _ = _toy_lbfgs_step(-1.0)
+    assert float(f(x + plain_u)) > float(f(x))  # what optax alone does: uphill
+    assert uphill
+    np.testing.assert_array_equal(np.asarray(u), 0.0)
+    for a, b in zip(jax.tree_util.tree_leaves(new_state), jax.tree_util.tree_leaves(state),
+                    strict=True):  # fmt: skip
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 @pytest.mark.parametrize("optimizer,match", [

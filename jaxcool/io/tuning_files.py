@@ -50,7 +50,7 @@ def load_checkpoint(out: Path) -> tuple[dict[str, np.ndarray], dict[str, Any], d
 def write_history(path: Path, rows: list[dict[str, Any]]) -> None:
     if not rows:
         return
-    fields = list(rows[0])
+    fields = list(dict.fromkeys(k for r in rows for k in r))  # a resumed older record may lack a column
 
     def w(p: Path) -> None:
         with open(p, "w", newline="") as f:

@@ -10,7 +10,9 @@ gets the cost function itself, with the step's noise keys fixed inside it
 ``make_step``). A run whose cost or gradient is not finite, or whose trajectory is not sound
 (``Trajectory.sound``: finite, within its bounds, trusted), does not take the step: it goes
 back to its previous gains and optimiser state and halves its step scale (a backtrack), and
-the host prints a message. With ``noise.resample`` (the default) the iteration's keys are
+the host prints a message. A line search whose proposal does not lower the cost is refused
+(``guarded_line_search``): the run stays where it is and restarts its optimiser state. With
+``noise.resample`` (the default) the iteration's keys are
 ``fold_in(seed_key, iteration)``, so the PRNG state is the iteration count: a run resumed
 from a checkpoint draws the same noise as an uninterrupted one.
 """
@@ -152,11 +154,11 @@ def make_step(problem: Problem, opt: optax.GradientTransformation, mode: str,
 
             def update(g_r: Any, s_r: Any, th_r: Any, J_r: Any, w_r: Any, ok_r: Any) -> Any:
                 def search(_: Any) -> Any:
-                    return opt.update(g_r, s_r, th_r, value=J_r, grad=g_r,
-                                      value_fn=cost_function(problem, mode, w_r, key, data))  # fmt: skip
+                    return guarded_line_search(opt, g_r, s_r, th_r, J_r,
+                                               cost_function(problem, mode, w_r, key, data))
 
                 def skip(_: Any) -> Any:  # a rejected run's update is discarded below anyway
-                    return jax.tree_util.tree_map(jnp.zeros_like, g_r), s_r
+                    return jax.tree_util.tree_map(jnp.zeros_like, g_r), s_r, jnp.asarray(False)
 
                 # a real branch here (under lax.map): a rejected run runs no line search,
                 # whose every trial would be a cost and gradient evaluation at bad gains
@@ -164,7 +166,7 @@ def make_step(problem: Problem, opt: optax.GradientTransformation, mode: str,
 
             # lax.map, not vmap: under vmap the line search's lax.cond branches both run (each
             # a cost evaluation) and its while_loop runs until the slowest run is done.
-            updates, new_opt = jax.lax.map(lambda a: update(*a), (
+            updates, new_opt, info["uphill"] = jax.lax.map(lambda a: update(*a), (
                 g_safe, state.opt_state, state.theta, jnp.where(ok, J, 0.0), weights, ok))  # fmt: skip
             info["lr"] = optax.tree.get(new_opt, "learning_rate")
         else:
@@ -187,6 +189,27 @@ def make_step(problem: Problem, opt: optax.GradientTransformation, mode: str,
         return new, info
 
     return step
+
+
+def guarded_line_search(opt: optax.GradientTransformation, g: Any, opt_state: Any, theta: Any,
+                        J: Any, value_fn: Any) -> tuple[Any, Any, Any]:  # fmt: skip
+    """One line-search update of ``opt`` at ``theta`` (cost ``J``, gradient ``g``), refused
+    when it goes uphill: ``(update, new_state, uphill)``.
+
+    When the zoom search runs out of trials without a step of sufficient decrease, optax takes
+    the last step length it tried, whose cost may be above ``J`` (``docs/tuning.md``, "What a
+    step costs"). The search has already evaluated that point (the state's ``value``, on the
+    step's own noise keys, so the comparison is on common random numbers): where it is not
+    below ``J`` (or not finite) the update is zero and the optimiser restarts from
+    ``opt.init(theta)``: L-BFGS forgets the curvature pairs that produced the failed direction,
+    and its next step is a line search along the scaled gradient."""
+    update, new_state = opt.update(g, opt_state, theta, value=J, grad=g, value_fn=value_fn)
+    value = optax.tree.get(new_state, "value")
+    uphill = ~(value <= J)  # a NaN value is uphill too
+    fresh = opt.init(theta)
+    update = jax.tree_util.tree_map(lambda u: jnp.where(uphill, jnp.zeros_like(u), u), update)
+    new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(uphill, a, b), fresh, new_state)
+    return update, new_state, uphill
 
 
 @functools.partial(jax.jit, static_argnums=0)

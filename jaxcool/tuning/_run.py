@@ -348,6 +348,8 @@ def history_rows(setup: Setup, info: dict[str, Any], iteration: int, lr: float,
         row["p_sys_W"] = float(per[0]["p_sys_W"][r])
         row["grad_norm"] = float(info["grad_norm"][r])
         row["accepted"] = bool(info["ok"][r])
+        # a line search whose proposal raised the cost: the run did not move (guarded_line_search)
+        row["uphill"] = bool(info["uphill"][r]) if "uphill" in info else False
         # a line search's step length, else the schedule's learning rate
         row["lr"] = float(info["lr"][r]) if "lr" in info else lr
         row["wall_s"] = wall_s
@@ -386,6 +388,10 @@ def update_record(record: dict[str, Any], info: dict[str, Any], rows: list[dict[
             msgs.append(f"iteration {row['iteration']}, run {r}: {rejection_reason(info, r)} "
                         "at these gains; step rejected, back to the previous gains with half "
                         "the step")  # fmt: skip
+        elif row["uphill"]:
+            msgs.append(f"iteration {row['iteration']}, run {r}: the line search found no step "
+                        "that lowers the cost; the run stays at these gains and restarts its "
+                        "L-BFGS memory")  # fmt: skip
     return msgs
 
 
