@@ -65,13 +65,13 @@ def test_thermal_integral_removes_the_steady_offset():
     p = dataclasses.replace(jc.bench(), omega_po=40.0)
     cfg = jc.SimConfig(noise=False, save_every=200)
 
-    def final_error(K_Ie):
-        g = dataclasses.replace(ctrl.default_gains(), K_Ie=K_Ie)
-        tr = jc.simulate(plant, ctrl, p, g, scen, jax.random.PRNGKey(0), cfg)
-        assert bool(tr.sound)
-        return float(tr.T_ed[-1] - tr.T_e[-1])
-
-    without, with_ = final_error(0.0), final_error(600.0)
+    # both integral gains as one vmapped batch: one run of a batch of two costs about one run
+    g = dataclasses.replace(ctrl.default_gains(), K_Ie=jnp.array([0.0, 600.0]))
+    axes = dataclasses.replace(jax.tree_util.tree_map(lambda _: None, g), K_Ie=0)
+    tr = jax.vmap(lambda gi: jc.simulate(plant, ctrl, p, gi, scen, jax.random.PRNGKey(0), cfg),
+                  in_axes=(axes,))(g)  # fmt: skip
+    assert np.all(np.asarray(tr.sound))
+    without, with_ = np.asarray(tr.T_ed[:, -1] - tr.T_e[:, -1])
     assert abs(without) > 0.05
     assert abs(with_) < 0.1 * abs(without)
 

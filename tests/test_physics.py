@@ -107,7 +107,9 @@ def test_sensor_lag_matches_its_analytic_step_response():
 
 
 def test_measurement_is_the_lagged_sensor_plus_bias_and_ideal_with_tau_zero():
-    sc = jc.shorten(jc.get_scenario("paper-test2"), 20.0)
+    # an identity at every sample: 5 s (1000 samples, the lag's state well away from T_e's
+    # start) tests it as a longer run would
+    sc = jc.shorten(jc.get_scenario("paper-test2"), 5.0)
     lag = run("hydraulic", sc, params=jc.with_overrides(jc.bench(), {"sensor.bias_Te": 0.7}),
               save_every=1)  # fmt: skip
     np.testing.assert_allclose(np.asarray(lag.meas.T_e),

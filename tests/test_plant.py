@@ -14,18 +14,31 @@ from .helpers import run
 PLANTS = ["paper", "hydraulic", "hydraulic+valves"]
 
 
-@pytest.mark.parametrize("plant,duration", [("paper", None), ("hydraulic", 400.0)])
-def test_energy_balance_closes(plant, duration):
+def _fig3_compressed(k=50.0):
+    """paper-fig3's load and ram-air cycle compressed ``k`` times in time: every step of Q_in
+    (10 -> 24 -> 17 -> 10 kW) and Q_o inside 2500/k s, with harsher transients than the real
+    run's."""
+    s = jc.get_scenario("paper-fig3")
+    return dataclasses.replace(
+        s, Q_in=dataclasses.replace(s.Q_in, times=s.Q_in.times / k),
+        Q_o=dataclasses.replace(s.Q_o, times=s.Q_o.times / k), duration=s.duration / k,
+        settle=0.0)  # fmt: skip
+
+
+@pytest.mark.parametrize("plant", ["paper", "hydraulic"])
+def test_energy_balance_closes(plant):
     """C_e dT_e + C_r dT_r equals the integrated heat in minus heat out (RK4 keeps linear
-    invariants exactly): the whole paper-fig3 cycle on the paper plant, its first 400 s (the
-    24 kW step included) on the hydraulic plant."""
+    invariants exactly), over the whole paper-fig3 load cycle compressed 50 times (50 s: every
+    load step, the 24 kW one included). The balance is an identity of the discrete scheme at
+    every step, so a short cycle tests it as well as the 2500 s one."""
     p = jc.bench()
-    tr = run(plant, jc.get_scenario("paper-fig3"), duration=duration, save_every=1000)
+    tr = run(plant, _fig3_compressed(), save_every=1000)
     s0 = jc.get_scenario("paper-fig3").init
     dU = p.C_e * (float(tr.final_state.dT_e + p.T_ref) - s0.T_e) + p.C_r * (
         float(tr.final_state.dT_r + p.T_ref) - s0.T_r)
     net = float(tr.quad.heat_in - tr.quad.heat_out)
-    assert float(tr.quad.heat_in) > 5e6  # a real load cycle went through
+    assert float(tr.quad.heat_in) > 7e5  # a real load cycle went through (~15 kW x 50 s)
+    assert abs(dU) > 1e4  # and it moved the stored energy
     assert abs(dU - net) <= 1e-9 * float(tr.quad.heat_in), (dU, net)
 
 
@@ -58,11 +71,19 @@ def hand_steady_state(p, Q_in=12e3, T_inf=300.0, X_p=0.113, X_f=0.49, radiator="
     return T_r + Q_in / (p.M1 * wp), T_r, wp, wf
 
 
+def _drift_bound(duration, tau=120.0):
+    """The drift [K] over ``duration`` of a start 1.02e-3 K off along the slowest thermal mode
+    (time constant ``tau``): what a hand point just past the 1e-3 K aim would show."""
+    return 1.02e-3 * (1.0 - np.exp(-duration / tau))
+
+
 @pytest.mark.parametrize("plant,radiator,load,offset,duration", [
     # The bench default (bounded radiator, fan-law loads), started on the hand-computed point:
-    # 360 s is three of the slowest thermal time constants (~120 s, below), so a hand point off
-    # by delta would drift by 0.95 delta and fail the 1e-3 K bound for any delta > 1.05e-3 K.
-    ("hydraulic", "ntu", None, 0.0, 360.0),
+    # over 60 s a hand point off by delta along the slowest thermal mode (~120 s, below) drifts
+    # by (1 - exp(-1/2)) delta = 0.39 delta, and faster modes by more, so the bound
+    # 4e-4 K (``_drift_bound``) fails for any delta > 1.02e-3 K: the detection power of
+    # three time constants (360 s) against 1e-3 K, at a sixth of the run.
+    ("hydraulic", "ntu", None, 0.0, 60.0),
     # Started one kelvin off, 1200 s (ten time constants): the point is also the one the
     # simulator converges to. ~100 s each, so these run with -m slow.
     pytest.param("hydraulic", "ntu", None, 1.0, 1200.0, marks=pytest.mark.slow),
@@ -83,8 +104,9 @@ def test_bench_steady_state_matches_hand_calculation(plant, radiator, load, offs
     fs = tr.final_state
     assert abs(float(fs.omega_p) - wp) < 1e-3 and abs(float(fs.omega_f) - wf) < 1e-3
     # Slowest thermal time constant ~ (C_e + C_r)/(M2 w_f) = 120 s.
-    assert abs(float(fs.dT_e + p.T_ref) - T_e) < 1e-3
-    assert abs(float(fs.dT_r + p.T_ref) - T_r) < 1e-3
+    tol = 1e-3 if offset else _drift_bound(duration)
+    assert abs(float(fs.dT_e + p.T_ref) - T_e) < tol
+    assert abs(float(fs.dT_r + p.T_ref) - T_r) < tol
     P_hyd = sum((m.B_m * w + load_torque(w, m)) * w for m, w in ((p.pump, wp), (p.fan, wf)))
     m = jc.metrics(tr)
     assert 100.0 < float(m["p_sys_settled_W"]) < 200.0
@@ -99,11 +121,7 @@ def test_finer_substep_changes_little_short(plant):
     """A 4x finer sub-step changes T_e by < 1e-4 K and pressures by < 0.1 %, on paper-fig3's
     load and ram-air cycle compressed 50x in time (every step of Q_in and Q_o in 50 s, so the
     transients are harsher than the real run's). The full 2500 s run is the slow test below."""
-    s = jc.get_scenario("paper-fig3")
-    fast = dataclasses.replace(
-        s, Q_in=dataclasses.replace(s.Q_in, times=s.Q_in.times / 50.0),
-        Q_o=dataclasses.replace(s.Q_o, times=s.Q_o.times / 50.0), duration=50.0, settle=0.0)
-    _check_substeps(plant, fast)
+    _check_substeps(plant, _fig3_compressed())
 
 
 @pytest.mark.slow

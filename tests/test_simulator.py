@@ -17,15 +17,16 @@ from .helpers import run
 def test_matches_scipy_radau_open_loop():
     """Same vector field, same open-loop command (held per 5 ms sample): Radau at rtol 1e-10
     solved sample by sample agrees with the simulator's RK4 (default sub-step) to 1e-7 K on the
-    temperatures and 2e-5 relative on speeds and pressures, over 4 s of paper-fig3: the fan
+    temperatures and 2e-5 relative on speeds and pressures, over 2 s of paper-fig3: the fan
     spins up from rest with P_Lf near P_S, where the pressure mode is at its stiffest (|lambda
-    dt| ~ 2, RK4's worst accuracy; 4e-6 relative seen); afterwards the error is ~1e-11."""
+    dt| ~ 2, RK4's worst accuracy; the largest errors fall in the first
+    0.15 s); it then decays, below 1e-9 from 1.5 s on (held there: the last 0.5 s)."""
     from scipy.integrate import solve_ivp
 
     from jaxcool import Disturbance
 
     p = jc.bench()
-    scen = dataclasses.replace(jc.get_scenario("paper-fig3"), duration=4.0)
+    scen = dataclasses.replace(jc.get_scenario("paper-fig3"), duration=2.0)
     plant, ctrl = jc.get_plant("hydraulic"), jc.get_controller("open-loop")
     gains = ctrl.default_gains()
     tr = jc.simulate(plant, ctrl, p, gains, scen, jax.random.PRNGKey(0),
@@ -42,7 +43,7 @@ def test_matches_scipy_radau_open_loop():
     jac = jax.jit(jax.jacfwd(rhs, argnums=1))
     y = np.asarray(flat0)
     atol = np.maximum(np.abs(y), 1.0) * 1e-11  # per component: temperatures, speeds, pressures
-    Ts, n = 5e-3, 800
+    Ts, n = 5e-3, 400
     ys = [y]
     for k in range(n - 1):
         Xp, Xf = float(gains.X_p(k * Ts)), float(gains.X_f(k * Ts))
@@ -56,7 +57,7 @@ def test_matches_scipy_radau_open_loop():
     for name in ("omega_p", "omega_f", "P_Lp", "P_Lf"):
         a, b = np.asarray(getattr(tr.state, name)), np.asarray(getattr(ref, name))
         assert np.max(np.abs(a - b) / np.maximum(np.abs(b), 1.0)) < 2e-5, name
-        assert np.max(np.abs(a - b)[400:] / np.maximum(np.abs(b), 1.0)[400:]) < 1e-9, name
+        assert np.max(np.abs(a - b)[300:] / np.maximum(np.abs(b), 1.0)[300:]) < 1e-9, name
 
 
 def _batch_params(B):
