@@ -255,8 +255,9 @@ def test_sweep_takes_a_gains_file(tmp_path):
     f = tmp_path / "best_gains.json"
     f.write_text(json.dumps({"controller": "backstepping", "gains": {"K_e": 7000.0, "tau_T": 1.0}}))
     out = tmp_path / "sw"
+    # --no-bound: the gains file is what is tested, not the open-valve twin (its own compile)
     assert main(["sweep", "--gains", str(f), "--n", "2", "--duration", "1", "--no-plots",
-                 "--no-progress", "--out", str(out)]) == 0
+                 "--no-progress", "--no-bound", "--out", str(out)]) == 0  # fmt: skip
     cfg = tomllib.loads((out / "config.toml").read_text())
     assert cfg["controller"] == "backstepping"
     assert cfg["gains"]["K_e"] == 7000.0 and cfg["gains"]["tau_T"] == 1.0

@@ -20,7 +20,10 @@ ROOT = Path(__file__).resolve().parents[1]
 # sample's drawn values and noise key; a process that ran another process's samples (or the
 # wrong slice of them) gives other numbers.
 CONFIG = 'controller = "pid"\nduration = 2.0\nn = 6\nseed = 3\n'
-SWEEP = [sys.executable, "-m", "jaxcool.cli", "sweep", "--no-plots", "--no-progress"]
+# --no-bound: the open-valve twin goes through the same sharded runner (one more compile in
+# each of the three processes); the runner's split across processes is what is tested here.
+SWEEP = [sys.executable, "-m", "jaxcool.cli", "sweep", "--no-plots", "--no-progress",
+         "--no-bound"]  # fmt: skip
 
 
 def _free_port():
