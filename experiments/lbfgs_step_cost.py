@@ -112,10 +112,14 @@ def main() -> int:
         st, info = setup.step(st, setup.weights, setup.seed_key, setup.data)
         jax.block_until_ready(st)
         ts = since(t)
+        # a refused (uphill) search restarts the state, so its trials are the timed ones
         trials = int(np.asarray(optax.tree.get(st.opt_state, "num_linesearch_steps"))[0])
+        uphill = bool(np.asarray(info["uphill"])[0])
         print(f"step {i}: {ts[0]:.1f} s wall {ts[1]:.1f} s CPU, J at its start "
               f"{float(np.asarray(info['J'])[0]):.4f}, {trials} line-search trials "
-              f"({len(TRIALS) - n0} timed), jit cache {size0} -> "
+              f"({len(TRIALS) - n0} timed), "
+              f"{'refused (no trial below J: the run stays, memory reset)' if uphill else 'taken'}"
+              f", jit cache {size0} -> "
               f"{setup.step.func._cache_size()}", flush=True)  # fmt: skip
         for tr in TRIALS[n0:]:
             t = clock()
