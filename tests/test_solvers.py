@@ -350,6 +350,8 @@ def test_rk4_20_is_flagged_where_a_make_up_valve_opens():
     assert runs["old-valves"][1] == Outcome.SOUND
 
 
+@pytest.mark.slow  # ~50 s (two compiles of the implicit solver, float32 and float64); float32
+# runs through the simulator in the default run (test_simulator.py, test_dtype_follows_inputs)
 def test_float32_within_0p05_K_of_float64():
     st = _study("hydraulic", "backstepping", 30.0)
     t64 = _sim(st, True, solver="implicit-euler", substeps=1)
