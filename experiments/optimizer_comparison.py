@@ -61,6 +61,7 @@ GRADIENT = {"4gain": "forward", "full": "reverse"}
 #: L-BFGS's line search: at most 6 trials (each a cost and its gradient), so one step cannot
 #: eat the budget.
 LBFGS = {"name": "lbfgs", "options": {"max_linesearch_steps": 6}}
+ADAM = {"name": "adam", "learning_rate": 0.15, "clip_norm": 1.0}
 #: Batch of the population methods (CMA-ES, random search): one vmapped evaluation.
 POP = 8
 #: Held-out evaluation keys (the search uses PRNGKey(seed) with seed 0).
@@ -109,6 +110,16 @@ def batch_fn(setup, n: int):
     return f
 
 
+def multi_start(base, problem: str) -> dict:
+    """Adam's config with ``POP`` starts: the common start x0 and ``POP - 1`` draws from
+    random search's box (x0 +- 2 in every coordinate, its own seed), as gain values."""
+    x0 = np.asarray(base.theta0[0])
+    draws = x0 + np.random.default_rng(1).uniform(-2.0, 2.0, (POP - 1, len(x0)))
+    cfg = config(problem, ADAM)
+    cfg["gains"] = {**cfg["gains"], "starts": [base.values(x) for x in draws]}
+    return cfg
+
+
 def run_tuner(setup, budget: float) -> tuple[Clock, float]:
     """The tuner's jitted step (Adam or L-BFGS) until the budget is spent."""
     st = initial_state(setup)
@@ -125,8 +136,10 @@ def run_tuner(setup, budget: float) -> tuple[Clock, float]:
         trials = 0
         if "lr" in info:
             trials = int(np.asarray(optax.tree.get(st.opt_state, "num_linesearch_steps"))[0])
+        runs = np.asarray(info["J"]).shape[0]  # a multi-start step evaluates every start
         clock.add(np.asarray(info["theta"]), np.where(np.asarray(info["ok"]),
-                                                      np.asarray(info["J"]), np.inf), 1.0 + trials)
+                                                      np.asarray(info["J"]), np.inf),
+                  runs * (1.0 + trials))  # fmt: skip
         if "lr" in info:  # the step length L-BFGS's line search chose, and its trials
             clock.trace[-1].update(line_search_step=float(np.asarray(info["lr"])[0]),
                                    line_search_trials=trials)
@@ -198,8 +211,7 @@ def held_out(setup, x: np.ndarray) -> dict:
 
 def compare(problem: str, budget: float, methods: tuple[str, ...]) -> dict:
     out: dict = {"parameters": PROBLEMS[problem]["tune"], "methods": {}}
-    base = build(parse_config(config(problem, {"name": "adam", "learning_rate": 0.15,
-                                                "clip_norm": 1.0})))  # fmt: skip
+    base = build(parse_config(config(problem, ADAM)))
     x0 = np.asarray(base.theta0[0])
     f1, fP = batch_fn(base, 1), batch_fn(base, POP)
     population = {"cma_es", "random"} & set(methods)
@@ -225,6 +237,9 @@ def compare(problem: str, budget: float, methods: tuple[str, ...]) -> dict:
             elif m == "lbfgs":
                 setup = build(parse_config(config(problem, LBFGS)))
                 clock, compile_s = run_tuner(setup, budget)
+            elif m == "adam8":  # the tuner's batched multi-start: POP starts, one vmapped step
+                clock, compile_s = run_tuner(build(parse_config(multi_start(base, problem))),
+                                             budget)  # fmt: skip
             elif m == "nelder_mead":
                 clock = run_nelder_mead(f1, x0, budget)
             elif m == "cma_es":
@@ -245,7 +260,8 @@ def compare(problem: str, budget: float, methods: tuple[str, ...]) -> dict:
     return out
 
 
-LABELS = {"lbfgs": "L-BFGS (zoom line search)", "adam": "Adam", "nelder_mead": "Nelder-Mead",
+LABELS = {"lbfgs": "L-BFGS (zoom line search)", "adam": "Adam",
+          "adam8": f"Adam, {POP} starts (one vmapped batch)", "nelder_mead": "Nelder-Mead",
           "cma_es": f"CMA-ES (popsize {POP})", "random": f"random search (batches of {POP})"}  # fmt: skip
 
 
@@ -336,7 +352,8 @@ def main() -> int:
     ap.add_argument("--report-only", action="store_true",
                     help="rewrite optimizers.md and .png from the --out folder's optimizers.json")
     ap.add_argument("--append", action="store_true",
-                    help="add these problems to the --out folder's optimizers.json")
+                    help="add these problems (or, for a problem it holds, these methods) to "
+                         "the --out folder's optimizers.json")
     a = ap.parse_args()
     if a.report_only:
         res = json.loads((a.out / "optimizers.json").read_text())
@@ -354,9 +371,14 @@ def main() -> int:
         res["command"] += f"; then {command}"
     SCENARIO.update(duration=a.duration, settle=a.duration / 4)
     for p in a.problems.split(","):
-        res["problems"][p] = compare(p, a.budget, tuple(a.methods.split(",")))
-        res["problems"][p].update(budget_s=a.budget, duration_s=a.duration,
-                                  load_average_end=list(os.getloadavg()))
+        new = compare(p, a.budget, tuple(a.methods.split(",")))
+        new.update(budget_s=a.budget, duration_s=a.duration,
+                   load_average_end=list(os.getloadavg()))
+        if a.append and p in res["problems"]:  # these methods join the problem's others,
+            # whose timings (one run, a batch) and load stay in the problem's header
+            new = {**res["problems"][p],
+                   "methods": {**res["problems"][p]["methods"], **new["methods"]}}  # fmt: skip
+        res["problems"][p] = new
         write_json(a.out / "optimizers.json", res)
     report(res, a.out, res["command"])
     plot(res, a.out / "optimizers.png")
