@@ -26,7 +26,6 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-import optax  # noqa: E402
 
 import jaxcool.tuning._optimize as _optimize  # noqa: E402
 from jaxcool.tuning import build, initial_state, parse_config, value_and_grad  # noqa: E402
@@ -112,8 +111,7 @@ def main() -> int:
         st, info = setup.step(st, setup.weights, setup.seed_key, setup.data)
         jax.block_until_ready(st)
         ts = since(t)
-        # a refused (uphill) search restarts the state, so its trials are the timed ones
-        trials = int(np.asarray(optax.tree.get(st.opt_state, "num_linesearch_steps"))[0])
+        trials = int(np.asarray(info["trials"])[0])  # the search's, refused or not
         uphill = bool(np.asarray(info["uphill"])[0])
         print(f"step {i}: {ts[0]:.1f} s wall {ts[1]:.1f} s CPU, J at its start "
               f"{float(np.asarray(info['J'])[0]):.4f}, {trials} line-search trials "

@@ -39,7 +39,6 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-import optax  # noqa: E402
 
 from jaxcool.io.files import write_json  # noqa: E402
 from jaxcool.tuning import build, evaluate, initial_state, parse_config  # noqa: E402
@@ -133,9 +132,8 @@ def run_tuner(setup, budget: float) -> tuple[Clock, float]:
         jax.block_until_ready(st)
         # J at the point the step started from, and the cost and gradient evaluations the step
         # ran: 1, plus for L-BFGS one per line-search trial (the zoom loop's iteration count)
-        trials = 0
-        if "lr" in info:
-            trials = int(np.asarray(optax.tree.get(st.opt_state, "num_linesearch_steps"))[0])
+        # (the search's own count: a refused search's state restarts with none counted)
+        trials = int(np.asarray(info["trials"])[0]) if "trials" in info else 0
         runs = np.asarray(info["J"]).shape[0]  # a multi-start step evaluates every start
         clock.add(np.asarray(info["theta"]), np.where(np.asarray(info["ok"]),
                                                       np.asarray(info["J"]), np.inf),

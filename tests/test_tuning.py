@@ -289,54 +289,93 @@ def test_lbfgs_steps_do_not_recompile_and_keep_to_their_trials():
         jax.block_until_ready(state)
         sizes.append(setup.step.func._cache_size())
         assert np.all(np.asarray(info["ok"]))
-        trials = np.asarray(optax.tree.get(state.opt_state, "num_linesearch_steps"))
-        uphill = np.asarray(info["uphill"])
-        # a run whose search went uphill restarts from a fresh state (no trials counted yet)
-        assert np.all(np.where(uphill, trials == 0, (trials >= 1) & (trials <= 4))), (trials,
-                                                                                    uphill)
-        # ... and stays where it was (here run 0's second search: 4 trials, none lower)
+        trials, uphill = np.asarray(info["trials"]), np.asarray(info["uphill"])
+        assert np.all((trials >= 1) & (trials <= 4)), trials
+        # a refused search (here run 0's second: 4 trials, none lower) leaves its run where
+        # it was, with a fresh state (no trials counted yet) and step length 0
         np.testing.assert_array_equal(np.asarray(state.theta)[uphill],
                                       np.asarray(info["theta"])[uphill])  # fmt: skip
+        fresh = np.asarray(optax.tree.get(state.opt_state, "num_linesearch_steps"))[uphill]
+        np.testing.assert_array_equal(fresh, 0)
+        np.testing.assert_array_equal(np.asarray(info["lr"])[uphill], 0.0)
     assert sizes[1] == sizes[0]
 
 
-def _toy_lbfgs_step(sign):
-    """One guarded L-BFGS step on f(x) = |x|^2 from (1, -2), given the gradient times ``sign``
-    (-1: a wrong gradient, so the search direction climbs and no trial lowers f)."""
-    from jaxcool.tuning._optimize import OptimizerSpec, guarded_line_search, make_optimizer
+def _toy_lbfgs():
+    from jaxcool.tuning._optimize import OptimizerSpec, make_optimizer
 
-    opt = make_optimizer(OptimizerSpec("lbfgs", None, "constant", 0, None,
-                                       (("max_linesearch_steps", 4),)))  # fmt: skip
-    f = lambda x: jnp.sum(x**2)  # noqa: E731
-    x = jnp.array([1.0, -2.0])
-    state = opt.init(x)
-    u, new_state, uphill = jax.jit(lambda s: guarded_line_search(
-        opt, sign * jax.grad(f)(x), s, x, f(x), f))(state)  # fmt: skip
-    plain_u, plain_state = opt.update(sign * jax.grad(f)(x), state, x, value=f(x),
-                                      grad=sign * jax.grad(f)(x), value_fn=f)  # fmt: skip
-    return f, x, state, u, new_state, bool(uphill), plain_u, plain_state
+    return make_optimizer(OptimizerSpec("lbfgs", None, "constant", 0, None,
+                                        (("max_linesearch_steps", 4),)))  # fmt: skip
+
+
+def _guarded(opt, f, g, state, x):
+    """``guarded_line_search`` at ``x`` with gradient ``g``, jitted, and optax's own update."""
+    from jaxcool.tuning._optimize import guarded_line_search
+
+    u, new_state, search = jax.jit(lambda s: guarded_line_search(opt, g, s, x, f(x), f))(state)
+    plain_u, plain_state = opt.update(g, state, x, value=f(x), grad=g, value_fn=f)
+    return u, new_state, jax.tree_util.tree_map(np.asarray, search), plain_u, plain_state
+
+
+def _assert_trees_equal(a, b):
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def optax_get(tree, name):
+    import optax
+
+    return np.asarray(optax.tree.get(tree, name))
+
+
+_QUAD = lambda x: jnp.sum(x**2)  # noqa: E731
+_X0 = jnp.array([1.0, -2.0])
 
 
 def test_guarded_line_search_takes_a_descent_step_unchanged():
-    """Where the zoom search finds a lower cost, the guard passes optax's update and state on."""
-    f, x, _, u, new_state, uphill, plain_u, plain_state = _toy_lbfgs_step(1.0)
-    assert not uphill and float(f(x + u)) < float(f(x))
+    """Where the zoom search finds a lower cost, the guard passes optax's update and state on,
+    with the step length it chose and its trial count."""
+    opt = _toy_lbfgs()
+    state = opt.init(_X0)
+    u, new_state, search, plain_u, plain_state = _guarded(opt, _QUAD, jax.grad(_QUAD)(_X0),
+                                                          state, _X0)  # fmt: skip
+    assert not search["uphill"] and float(_QUAD(_X0 + u)) < float(_QUAD(_X0))
     np.testing.assert_allclose(np.asarray(u), np.asarray(plain_u), rtol=1e-12)
-    for a, b in zip(jax.tree_util.tree_leaves(new_state), jax.tree_util.tree_leaves(plain_state),
-                    strict=True):  # fmt: skip
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12)
+    _assert_trees_equal(new_state, plain_state)
+    assert float(search["lr"]) == float(optax_get(plain_state, "learning_rate")) > 0
+    assert 1 <= int(search["trials"]) <= 4
 
 
 def test_guarded_line_search_refuses_an_uphill_step():
-    """With a gradient of the wrong sign every trial climbs: optax alone would take its last
-    trial (above the start's cost); the guard takes no step and restarts the optimiser state."""
-    f, x, state, u, new_state, uphill, plain_u, _ = _toy_lbfgs_step(-1.0)
-    assert float(f(x + plain_u)) > float(f(x))  # what optax alone does: uphill
-    assert uphill
+    """After one descent step (so the state holds curvature memory), a gradient of the wrong
+    sign makes every trial climb: optax alone would take its last trial (above the start's
+    cost); the guard takes no step, reports step length 0 and the trials it spent, and
+    restarts from ``opt.init`` at the current point."""
+    opt = _toy_lbfgs()
+    u0, s1, _, _, _ = _guarded(opt, _QUAD, jax.grad(_QUAD)(_X0), opt.init(_X0), _X0)
+    x1 = _X0 + u0
+    u, new_state, search, plain_u, _ = _guarded(opt, _QUAD, -jax.grad(_QUAD)(x1), s1, x1)
+    assert float(_QUAD(x1 + plain_u)) > float(_QUAD(x1))  # what optax alone does: uphill
+    assert search["uphill"] and float(search["lr"]) == 0.0 and int(search["trials"]) == 4
     np.testing.assert_array_equal(np.asarray(u), 0.0)
-    for a, b in zip(jax.tree_util.tree_leaves(new_state), jax.tree_util.tree_leaves(state),
-                    strict=True):  # fmt: skip
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    _assert_trees_equal(new_state, opt.init(x1))
+
+
+def test_guarded_line_search_refuses_a_search_whose_every_trial_is_infinite():
+    """A cost that is +inf at every trial (every trial run unsound, as ``cost_function``
+    returns it): optax answers with a step of length 0 at the start's own value, and would
+    keep 0 as the next search's first guess, so the run would never move again. The guard
+    treats it as a refusal (not strictly below J) and restarts the state."""
+    opt = _toy_lbfgs()
+    f = lambda x: jnp.where(jnp.all(x == _X0), _QUAD(x), jnp.inf)  # noqa: E731
+    state = opt.init(_X0)
+    u, new_state, search, plain_u, plain_state = _guarded(opt, f, jax.grad(_QUAD)(_X0), state,
+                                                          _X0)  # fmt: skip
+    assert float(optax_get(plain_state, "learning_rate")) == 0.0  # optax alone: stuck at 0
+    np.testing.assert_array_equal(np.asarray(plain_u), 0.0)
+    assert search["uphill"] and float(search["lr"]) == 0.0
+    np.testing.assert_array_equal(np.asarray(u), 0.0)
+    _assert_trees_equal(new_state, opt.init(_X0))
 
 
 @pytest.mark.parametrize("optimizer,match", [

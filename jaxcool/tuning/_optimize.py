@@ -158,7 +158,11 @@ def make_step(problem: Problem, opt: optax.GradientTransformation, mode: str,
                                                cost_function(problem, mode, w_r, key, data))
 
                 def skip(_: Any) -> Any:  # a rejected run's update is discarded below anyway
-                    return jax.tree_util.tree_map(jnp.zeros_like, g_r), s_r, jnp.asarray(False)
+                    # (its step length stays the state's: the history repeats the last one)
+                    lr = jnp.asarray(optax.tree.get(s_r, "learning_rate"), J_r.dtype)
+                    return (jax.tree_util.tree_map(jnp.zeros_like, g_r), s_r,
+                            {"uphill": jnp.asarray(False), "lr": lr,
+                             "trials": jnp.zeros((), jnp.int32)})  # fmt: skip
 
                 # a real branch here (under lax.map): a rejected run runs no line search,
                 # whose every trial would be a cost and gradient evaluation at bad gains
@@ -166,9 +170,9 @@ def make_step(problem: Problem, opt: optax.GradientTransformation, mode: str,
 
             # lax.map, not vmap: under vmap the line search's lax.cond branches both run (each
             # a cost evaluation) and its while_loop runs until the slowest run is done.
-            updates, new_opt, info["uphill"] = jax.lax.map(lambda a: update(*a), (
+            updates, new_opt, search = jax.lax.map(lambda a: update(*a), (
                 g_safe, state.opt_state, state.theta, jnp.where(ok, J, 0.0), weights, ok))  # fmt: skip
-            info["lr"] = optax.tree.get(new_opt, "learning_rate")
+            info.update(search)  # uphill, lr (the step length taken), trials
         else:
             updates, new_opt = jax.vmap(opt.update)(g_safe, state.opt_state, state.theta)
         cand = state.theta + state.scale[:, None] * (lr_scale * updates)
@@ -192,24 +196,33 @@ def make_step(problem: Problem, opt: optax.GradientTransformation, mode: str,
 
 
 def guarded_line_search(opt: optax.GradientTransformation, g: Any, opt_state: Any, theta: Any,
-                        J: Any, value_fn: Any) -> tuple[Any, Any, Any]:  # fmt: skip
+                        J: Any, value_fn: Any) -> tuple[Any, Any, dict]:  # fmt: skip
     """One line-search update of ``opt`` at ``theta`` (cost ``J``, gradient ``g``), refused
-    when it goes uphill: ``(update, new_state, uphill)``.
+    when it does not go down: ``(update, new_state, search)``, ``search`` = ``uphill`` (the
+    refusal), ``lr`` (the step length taken: 0 when refused) and ``trials`` (the cost and
+    gradient evaluations the search ran, refused or not).
 
     When the zoom search runs out of trials without a step of sufficient decrease, optax takes
     the last step length it tried, whose cost may be above ``J`` (``docs/tuning.md``, "What a
-    step costs"). The search has already evaluated that point (the state's ``value``, on the
-    step's own noise keys, so the comparison is on common random numbers): where it is not
-    below ``J`` (or not finite) the update is zero and the optimiser restarts from
-    ``opt.init(theta)``: L-BFGS forgets the curvature pairs that produced the failed direction,
-    and its next step is a line search along the scaled gradient."""
+    step costs"); where every trial was infinite (unsound runs, ``cost_function``) it takes a
+    step of length 0, whose value is ``J`` itself, and keeps 0 as the next search's first
+    guess. The search has already evaluated its point (the state's ``value``, on the step's own
+    noise keys, so the comparison is on common random numbers): where it is not strictly below
+    ``J`` (equal, above, or NaN; an accepted step has sufficient decrease, so it is strictly
+    below) the update is zero and the optimiser restarts from ``opt.init(theta)``: L-BFGS
+    forgets the curvature pairs that produced the failed direction, and its next step is a
+    line search along the scaled gradient from a unit step length."""
     update, new_state = opt.update(g, opt_state, theta, value=J, grad=g, value_fn=value_fn)
     value = optax.tree.get(new_state, "value")
-    uphill = ~(value <= J)  # a NaN value is uphill too
+    uphill = ~(value < J)
+    lr = jnp.asarray(optax.tree.get(new_state, "learning_rate"), J.dtype)
+    search = {"uphill": uphill, "lr": jnp.where(uphill, jnp.zeros_like(lr), lr),
+              "trials": jnp.asarray(optax.tree.get(new_state, "num_linesearch_steps"),
+                                    jnp.int32)}  # fmt: skip
     fresh = opt.init(theta)
     update = jax.tree_util.tree_map(lambda u: jnp.where(uphill, jnp.zeros_like(u), u), update)
     new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(uphill, a, b), fresh, new_state)
-    return update, new_state, uphill
+    return update, new_state, search
 
 
 @functools.partial(jax.jit, static_argnums=0)

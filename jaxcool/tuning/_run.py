@@ -352,6 +352,8 @@ def history_rows(setup: Setup, info: dict[str, Any], iteration: int, lr: float,
         row["uphill"] = bool(info["uphill"][r]) if "uphill" in info else False
         # a line search's step length, else the schedule's learning rate
         row["lr"] = float(info["lr"][r]) if "lr" in info else lr
+        if "trials" in info:  # a line search's cost-and-gradient evaluations, refused or not
+            row["trials"] = int(info["trials"][r])
         row["wall_s"] = wall_s
         row.update(setup.values(info["theta"][r]))
         rows.append(row)
