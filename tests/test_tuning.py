@@ -230,7 +230,8 @@ def _lbfgs_cfg(**options):
 def test_lbfgs_decreases_the_cost_and_resumes_identically(tmp_path):
     """L-BFGS with its zoom line search, two starts as one vmapped batch: the tuned cost is
     below the initial one on the fixed evaluation key, every accepted step's line-search step
-    length is recorded, and a run stopped after 1 step and resumed ends on the same gains
+    length is recorded (0 where the search was refused), and a run stopped after 1 step and
+    resumed ends on the same gains
     and history as an uninterrupted one (the line search's state is in the checkpoint)."""
     cfg = _lbfgs_cfg(max_linesearch_steps=4)
     full = _resume_matches(cfg, tmp_path, 1)
@@ -238,7 +239,10 @@ def test_lbfgs_decreases_the_cost_and_resumes_identically(tmp_path):
     for run in full["runs"]:
         assert run["J"] < run["J_initial"]
     rows = list(csv.DictReader(open(tmp_path / "a" / "history.csv")))
-    assert all(float(r["lr"]) > 0 for r in rows if r["accepted"] == "True")
+    # a taken step has a positive length; a refused search (uphill) took none
+    assert all(float(r["lr"]) > 0 for r in rows if r["accepted"] == "True"
+               and r["uphill"] == "False")  # fmt: skip
+    assert all(float(r["lr"]) == 0 for r in rows if r["uphill"] == "True")
 
 
 @pytest.mark.slow  # ~170 s (the line search's compile); the L-BFGS guard test stays in the default run
